@@ -1,0 +1,73 @@
+"""The work behind each `rpnn` subcommand (kept apart from argument parsing)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from .errors import RpnnError
+from .progress import progress_reporter
+
+
+def set_threads(threads: int | None) -> None:
+    if threads:
+        import numba
+        import torch
+
+        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        torch.set_num_threads(threads)
+
+
+def render_command(args: argparse.Namespace) -> None:
+    from .image_io import to_srgb8, write_exr, write_png
+    from .render import render_path_traced
+    from .scene.build import build_render_scene
+    from .scene.format import load_scene_file
+
+    scene_file = load_scene_file(args.scene)
+    settings = scene_file.render
+    method = args.method or settings.method
+    samples = args.samples or settings.samples
+    seed = settings.seed if args.seed is None else args.seed
+    max_bounces = settings.max_bounces if args.max_bounces is None else args.max_bounces
+    if max_bounces < 0:
+        raise RpnnError(f"--max-bounces is {max_bounces}", "use 0 (single scattering) or more")
+    if method == "rpnn":
+        raise RpnnError("the RPNN method is not available in this backend version yet",
+                        "render with --method path_trace")
+    for path in (args.output, args.preview):
+        if path is not None and not path.parent.is_dir():
+            raise RpnnError(f"output folder '{path.parent}' does not exist", "create it or choose another path")
+    set_threads(args.threads)
+    started = time.perf_counter()
+    scene = build_render_scene(scene_file)
+    with progress_reporter(args.progress, "path tracing", samples, "spp") as progress:
+        result = render_path_traced(scene, samples, seed, max_bounces, progress)
+    write_exr(args.output, result.rgba)
+    if args.preview is not None:
+        write_png(args.preview, to_srgb8(result.rgba[..., :3]))
+    print(json.dumps({"output": str(args.output), "samples": samples, "render_seconds": round(result.seconds, 3),
+                      "total_seconds": round(time.perf_counter() - started, 3),
+                      "paths_per_second": round(result.paths / max(result.seconds, 1e-9))}))
+
+
+def compare_command(args: argparse.Namespace) -> None:
+    from .compare import compare_images, difference_image
+    from .image_io import read_exr, write_exr
+
+    test = read_exr(args.test)
+    reference = read_exr(args.reference)
+    if test.shape != reference.shape:
+        raise RpnnError(f"'{args.test}' is {test.shape[1]}x{test.shape[0]} but '{args.reference}' is "
+                        f"{reference.shape[1]}x{reference.shape[0]}", "compare renders of the same resolution")
+    metrics = compare_images(test, reference)
+    if args.diff is not None:
+        write_exr(args.diff, difference_image(test, reference))
+    if args.json:
+        print(json.dumps(metrics.as_dict()))
+    else:
+        for name, value in metrics.as_dict().items():
+            print(f"{name:>10}: {value:.6g}")
+    sys.stdout.flush()

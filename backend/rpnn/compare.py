@@ -1,0 +1,54 @@
+"""Image error metrics: relMSE, HDR-FLIP, mean ratio; and a difference image."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+RELMSE_EPSILON = 0.01
+
+
+@dataclass
+class Metrics:
+    relmse: float  # mean over pixels and channels of (test - ref)^2 / (ref^2 + eps)
+    flip: float  # mean HDR-FLIP (Andersson et al. 2021), linear RGB inputs
+    mean_ratio: float  # mean(test) / mean(ref) over RGB
+    rmse: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def relmse(test: np.ndarray, reference: np.ndarray, epsilon: float = RELMSE_EPSILON) -> float:
+    t = np.asarray(test, dtype=np.float64)[..., :3]
+    r = np.asarray(reference, dtype=np.float64)[..., :3]
+    return float(np.mean((t - r) ** 2 / (r * r + epsilon)))
+
+
+def hdr_flip(test: np.ndarray, reference: np.ndarray) -> float:
+    import flip_evaluator  # imported here: its OpenMP runtime is only needed for comparisons
+
+    t = np.ascontiguousarray(np.maximum(test[..., :3], 0.0), dtype=np.float32)
+    r = np.ascontiguousarray(np.maximum(reference[..., :3], 0.0), dtype=np.float32)
+    _, mean_error, _ = flip_evaluator.evaluate(r, t, "HDR", applyMagma=False)
+    return float(mean_error)
+
+
+def compare_images(test: np.ndarray, reference: np.ndarray) -> Metrics:
+    if test.shape[:2] != reference.shape[:2]:
+        raise ValueError(f"image sizes differ: {test.shape[1]}x{test.shape[0]} vs "
+                         f"{reference.shape[1]}x{reference.shape[0]}")
+    t = np.asarray(test, dtype=np.float64)[..., :3]
+    r = np.asarray(reference, dtype=np.float64)[..., :3]
+    ref_mean = float(r.mean())
+    return Metrics(relmse=relmse(t, r), flip=hdr_flip(t, r),
+                   mean_ratio=float(t.mean()) / ref_mean if ref_mean > 0 else float("nan"),
+                   rmse=float(np.sqrt(np.mean((t - r) ** 2))))
+
+
+def difference_image(test: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Signed difference test - reference in RGB, alpha 1."""
+    diff = np.ones(test.shape[:2] + (4,), dtype=np.float32)
+    diff[..., :3] = test[..., :3] - reference[..., :3]
+    return diff

@@ -1,0 +1,196 @@
+"""Build a Blender scene from an RPNN scene file and render it with Cycles.
+
+Runs inside Blender's Python only (the `bpy` wheel, or `blender --background
+--python blender_scene.py -- ...`); never imported by the backend. Prints one JSON
+line with the render time. The mapping is the inverse of the add-on's export and
+uses only Cycles' own semantics:
+
+- volume: Volume object (matrix_world = object_to_world) on the VDB file, render
+  space as given, full float precision (Blender's default HALF quantises); a
+  Principled Volume (Color = albedo, Density, Anisotropy = g) for HG, Volume
+  Scatter (MIE, diameter) + Volume Absorption for Mie, with sigma_t = Density and
+  sigma_s = albedo x Density in both;
+- suns: SUN lamps, local -Z along the travel direction, energy x colour = irradiance;
+- sky: constant World background;
+- camera: the same framing fields; box pixel filter of width 1 so a pixel averages
+  over its square like our tracer; no denoising, no adaptive sampling, no clamping.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+import bpy
+from mathutils import Matrix, Vector
+
+
+def _matrix(rows) -> Matrix:
+    return Matrix([list(map(float, row)) for row in rows])
+
+
+def _reset() -> bpy.types.Scene:
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene
+
+
+def _material(volume: dict) -> bpy.types.Material:
+    material = bpy.data.materials.new(volume.get("name", "volume"))
+    material.use_nodes = True
+    tree = material.node_tree
+    tree.nodes.clear()
+    output = tree.nodes.new("ShaderNodeOutputMaterial")
+    albedo = [float(c) for c in volume["albedo"]] + [1.0]
+    phase = volume.get("phase", {"type": "henyey_greenstein", "g": 0.0})
+    if phase["type"] == "mie":
+        scatter = tree.nodes.new("ShaderNodeVolumeScatter")
+        scatter.phase = "MIE"
+        scatter.inputs["Diameter"].default_value = float(phase["diameter_um"])
+        scatter.inputs["Color"].default_value = albedo
+        scatter.inputs["Density"].default_value = float(volume["density"])
+        absorb = tree.nodes.new("ShaderNodeVolumeAbsorption")
+        absorb.inputs["Color"].default_value = albedo
+        absorb.inputs["Density"].default_value = float(volume["density"])
+        add = tree.nodes.new("ShaderNodeAddShader")
+        tree.links.new(scatter.outputs[0], add.inputs[0])
+        tree.links.new(absorb.outputs[0], add.inputs[1])
+        tree.links.new(add.outputs[0], output.inputs["Volume"])
+    else:
+        principled = tree.nodes.new("ShaderNodeVolumePrincipled")
+        principled.inputs["Color"].default_value = albedo
+        principled.inputs["Density"].default_value = float(volume["density"])
+        principled.inputs["Anisotropy"].default_value = float(phase.get("g", 0.0))
+        principled.inputs["Absorption Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+        principled.inputs["Density Attribute"].default_value = volume.get("grid", "density")
+        tree.links.new(principled.outputs[0], output.inputs["Volume"])
+    return material
+
+
+def _add_volume(scene: bpy.types.Scene, volume: dict, index: int) -> None:
+    data = bpy.data.volumes.new(volume.get("name", f"volume{index}"))
+    data.filepath = volume["vdb"]
+    data.render.space = volume.get("space", "object").upper()
+    data.render.precision = "FULL"
+    data.render.clipping = 0.0
+    obj = bpy.data.objects.new(data.name, data)
+    obj.matrix_world = _matrix(volume.get("object_to_world", Matrix.Identity(4)))
+    scene.collection.objects.link(obj)
+    data.grids.load()
+    grid = data.grids.get(volume.get("grid", "density"))
+    if grid is None:
+        raise SystemExit(f"{volume['vdb']}: no grid '{volume.get('grid', 'density')}'")
+    expected = _matrix(volume["index_to_world"])
+    actual = obj.matrix_world @ grid.matrix_object
+    if max(abs(a - b) for ra, rb in zip(actual, expected) for a, b in zip(ra, rb)) > 1e-5:
+        raise SystemExit(f"volumes[{index}]: index_to_world is not object_to_world x the VDB's transform")
+    data.materials.append(_material(volume))
+
+
+def _add_sun(scene: bpy.types.Scene, sun: dict, index: int) -> None:
+    irradiance = [float(c) for c in sun["irradiance"]]
+    strength = max(irradiance)
+    light = bpy.data.lights.new(f"sun{index}", "SUN")
+    light.energy = strength
+    light.color = [c / strength for c in irradiance] if strength > 0 else (1.0, 1.0, 1.0)
+    light.angle = float(sun.get("angle", 0.0))
+    obj = bpy.data.objects.new(light.name, light)
+    direction = Vector(sun["direction"]).normalized()
+    obj.rotation_mode = "QUATERNION"
+    obj.rotation_quaternion = direction.to_track_quat("-Z", "Y")
+    scene.collection.objects.link(obj)
+
+
+def _set_world(scene: bpy.types.Scene, radiance) -> None:
+    world = bpy.data.worlds.new("sky")
+    world.use_nodes = True
+    background = world.node_tree.nodes["Background"]
+    strength = max(float(c) for c in radiance)
+    background.inputs["Color"].default_value = ([float(c) / strength for c in radiance] + [1.0]
+                                                if strength > 0 else (0.0, 0.0, 0.0, 1.0))
+    background.inputs["Strength"].default_value = strength
+    scene.world = world
+
+
+def _add_camera(scene: bpy.types.Scene, cam: dict) -> None:
+    data = bpy.data.cameras.new("camera")
+    if cam["projection"] == "orthographic":
+        data.type = "ORTHO"
+        data.ortho_scale = float(cam.get("ortho_scale", 1.0))
+    else:
+        data.type = "PERSP"
+        data.lens = float(cam.get("focal_length_mm", 50.0))
+    data.sensor_width = float(cam.get("sensor_width_mm", 36.0))
+    data.sensor_height = float(cam.get("sensor_height_mm", 24.0))
+    data.sensor_fit = cam.get("sensor_fit", "auto").upper()
+    data.shift_x, data.shift_y = (float(v) for v in cam.get("shift", (0.0, 0.0)))
+    data.clip_start = 1e-4
+    data.clip_end = 1e6
+    obj = bpy.data.objects.new("camera", data)
+    obj.matrix_world = _matrix(cam["camera_to_world"])
+    scene.collection.objects.link(obj)
+    scene.camera = obj
+    scene.render.resolution_x, scene.render.resolution_y = (int(v) for v in cam["resolution"])
+    scene.render.resolution_percentage = 100
+    scene.render.pixel_aspect_x, scene.render.pixel_aspect_y = (float(v) for v in cam.get("pixel_aspect", (1, 1)))
+
+
+def build(scene_file: dict, samples: int, seed: int, max_bounces: int, threads: int) -> bpy.types.Scene:
+    scene = _reset()
+    for i, volume in enumerate(scene_file["volumes"]):
+        _add_volume(scene, volume, i)
+    for i, sun in enumerate(scene_file.get("suns", [])):
+        _add_sun(scene, sun, i)
+    _set_world(scene, scene_file.get("sky", {}).get("radiance", (0.0, 0.0, 0.0)))
+    _add_camera(scene, scene_file["camera"])
+    scene.render.engine = "CYCLES"
+    cycles = scene.cycles
+    cycles.device = "CPU"
+    cycles.samples = samples
+    cycles.seed = seed
+    cycles.use_animated_seed = False
+    cycles.use_adaptive_sampling = False
+    cycles.use_denoising = False
+    cycles.sample_clamp_direct = 0.0
+    cycles.sample_clamp_indirect = 0.0
+    cycles.volume_bounces = max_bounces
+    cycles.max_bounces = max_bounces
+    cycles.transparent_max_bounces = 1024
+    cycles.pixel_filter_type = "BOX"
+    cycles.filter_width = 1.0
+    scene.render.threads_mode = "FIXED"
+    scene.render.threads = threads
+    scene.render.film_transparent = False
+    scene.view_settings.view_transform = "Standard"
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    scene.render.image_settings.color_mode = "RGBA"
+    return scene
+
+
+def main(argv: list[str]) -> None:
+    parser = argparse.ArgumentParser(description="Render an RPNN scene file with Cycles.")
+    parser.add_argument("scene")
+    parser.add_argument("output")
+    parser.add_argument("--samples", type=int, required=True)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-bounces", type=int, required=True)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--save-blend", help="also save the built scene as a .blend")
+    args = parser.parse_args(argv)
+    with open(args.scene) as f:
+        scene_file = json.load(f)
+    scene = build(scene_file, args.samples, args.seed, args.max_bounces, args.threads)
+    if args.save_blend:
+        bpy.ops.wm.save_as_mainfile(filepath=args.save_blend)
+    scene.render.filepath = args.output
+    started = time.perf_counter()
+    bpy.ops.render.render(write_still=True)
+    seconds = time.perf_counter() - started
+    print("RPNN_CYCLES " + json.dumps({"seconds": seconds, "samples": args.samples}), flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:])

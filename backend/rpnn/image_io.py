@@ -1,0 +1,104 @@
+"""Images: OpenEXR float32 RGBA (what Blender loads), PNG previews; atomic writes.
+
+Every write goes to a temporary file in the destination folder and is renamed over
+the target only when complete, so a crash or a cancel never leaves a partial file
+and never destroys a good earlier output.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zlib
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import OpenEXR
+
+from .errors import RpnnError
+
+
+@contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary path beside `path`, renamed onto it if the block succeeds."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise RpnnError(f"output folder '{path.parent}' does not exist", "create it or choose another output path")
+    if not os.access(path.parent, os.W_OK):
+        raise RpnnError(f"output folder '{path.parent}' is not writable", "choose a writable output path")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_exr(path: Path, rgba: np.ndarray) -> None:
+    """Write an (H, W, 4) image as float32 R, G, B, A channels."""
+    rgba = np.asarray(rgba, dtype=np.float32)
+    if rgba.ndim != 3 or rgba.shape[2] != 4:
+        raise ValueError(f"expected an (H, W, 4) image, got {rgba.shape}")
+    channels = {name: np.ascontiguousarray(rgba[..., i]) for i, name in enumerate("RGBA")}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with atomic_path(path) as tmp:
+        with OpenEXR.File(header, channels) as exr:
+            exr.write(os.fspath(tmp))
+
+
+def read_exr(path: Path) -> np.ndarray:
+    """Read R, G, B (and A, or 1) from an EXR as an (H, W, 4) float32 array."""
+    path = Path(path)
+    if not path.is_file():
+        raise RpnnError(f"image '{path}' does not exist", "check the path")
+    try:
+        with OpenEXR.File(os.fspath(path), separate_channels=True) as exr:
+            channels = exr.channels()
+            planes = []
+            for name in "RGB":
+                key = _find_channel(channels, name)
+                if key is None:
+                    raise RpnnError(f"image '{path}' has no {name} channel (channels: {', '.join(channels)})",
+                                    "save the render as an RGB or RGBA EXR")
+                planes.append(np.asarray(channels[key].pixels, dtype=np.float32))
+            alpha_key = _find_channel(channels, "A")
+            planes.append(np.asarray(channels[alpha_key].pixels, dtype=np.float32) if alpha_key
+                          else np.ones_like(planes[0]))
+    except RpnnError:
+        raise
+    except Exception as exc:
+        raise RpnnError(f"image '{path}' is not a readable OpenEXR file ({exc})", "check the file") from exc
+    return np.stack(planes, axis=-1)
+
+
+def _find_channel(channels: dict, name: str) -> str | None:
+    """Plain 'R' or a layered name such as 'ViewLayer.Combined.R' (Blender multilayer)."""
+    if name in channels:
+        return name
+    matches = [k for k in channels if k.split(".")[-1] == name]
+    return matches[0] if matches else None
+
+
+def to_srgb8(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+    """Linear RGB -> 8-bit sRGB (the standard transfer curve, clipped)."""
+    x = np.clip(np.asarray(rgb, dtype=np.float64) * 2.0 ** exposure, 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
+    return np.round(srgb * 255.0).astype(np.uint8)
+
+
+def write_png(path: Path, rgb8: np.ndarray) -> None:
+    """Write an (H, W, 3) uint8 image as PNG (no dependency beyond zlib)."""
+    rgb8 = np.ascontiguousarray(rgb8, dtype=np.uint8)
+    height, width, _ = rgb8.shape
+    raw = b"".join(b"\x00" + rgb8[y].tobytes() for y in range(height))
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
+           + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(png)

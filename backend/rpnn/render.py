@@ -1,0 +1,42 @@
+"""Render a scene with the path tracer: sample passes, progress, cancel, EXR out."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .scene.build import RenderScene
+from .tracing.integrator import render_samples
+
+# progress(samples_done, samples_total) -> None; raise to cancel (e.g. KeyboardInterrupt).
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class RenderResult:
+    rgba: np.ndarray  # (H, W, 4) float32: mean radiance and alpha
+    seconds: float  # wall time of the sample passes
+    paths: int  # camera paths traced
+
+
+def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces: int,
+                       progress: Progress | None = None, batch: int = 1) -> RenderResult:
+    """Mean of `samples` paths per pixel. Samples are added in passes of `batch`;
+    the image depends only on (scene, samples, seed), not on the batching."""
+    camera = scene.camera
+    accum = np.zeros((camera.height, camera.width, 4), dtype=np.float64)
+    args = scene.kernel_arguments()
+    cam = camera.packed()
+    start = time.perf_counter()
+    done = 0
+    while done < samples:
+        end = min(samples, done + batch)
+        render_samples(*args, cam, seed, done, end, max_bounces, accum)
+        done = end
+        if progress is not None:
+            progress(done, samples)
+    seconds = time.perf_counter() - start
+    return RenderResult((accum / samples).astype(np.float32), seconds, samples * camera.width * camera.height)

@@ -1,0 +1,73 @@
+"""Scene file -> what the tracer needs: media with their grids loaded, packed lights.
+
+This is where Cycles' density semantics live: extinction per world unit at grid
+value 1 is the Principled Volume `Density` times, in object space (Blender's
+default `volume.render.space`), Cycles' object factor 1 / |M (1,1,1)/sqrt(3)| of the
+object's 3x3 matrix M (scene/object.cpp, `object_volume_density`): a uniformly
+scaled object keeps its optical depth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numba import typed
+
+from ..camera import Camera
+from ..lights import pack_suns
+from ..phase import henyey_greenstein, mie_fit
+from ..volume.grid import Medium
+from ..volume.vdb import read_float_grid
+from .format import PhaseSpec, SceneFile, VolumeSpec
+
+
+def object_space_density_factor(object_to_world: np.ndarray) -> float:
+    unit = np.ones(3) / math.sqrt(3.0)
+    return 1.0 / float(np.linalg.norm(np.asarray(object_to_world)[:3, :3] @ unit))
+
+
+def extinction_per_world_unit(spec: VolumeSpec) -> float:
+    factor = object_space_density_factor(spec.object_to_world) if spec.space == "object" else 1.0
+    return spec.density * factor
+
+
+def phase_parameters(phase: PhaseSpec) -> np.ndarray:
+    return mie_fit(phase.diameter_um) if phase.type == "mie" else henyey_greenstein(phase.g)
+
+
+def load_medium(spec: VolumeSpec, index: int, device: str | torch.device = "cpu") -> Medium:
+    grid = read_float_grid(spec.vdb, spec.grid, field=f"volumes[{index}].vdb")
+    return Medium(
+        name=spec.name,
+        values=torch.from_numpy(grid.values).to(device),
+        index_min=grid.index_min,
+        index_to_world=spec.index_to_world,
+        extinction=extinction_per_world_unit(spec),
+        albedo=spec.albedo,
+        phase=phase_parameters(spec.phase),
+    )
+
+
+@dataclass
+class RenderScene:
+    """Everything a render or an L_i query reads, loaded once."""
+
+    media: list[Medium]
+    suns: np.ndarray  # packed rows, see rpnn.lights
+    sky: np.ndarray  # RGB radiance
+    camera: Camera
+
+    def kernel_arguments(self) -> tuple:
+        """(values, majorants, rows, suns, sky) as the numba kernels take them."""
+        values = typed.List([m.values.cpu().numpy() for m in self.media])
+        majorants = typed.List([m.majorant.cpu().numpy() for m in self.media])
+        rows = np.array([m.packed() for m in self.media]).reshape(len(self.media), -1)
+        return values, majorants, rows, self.suns, np.asarray(self.sky, dtype=np.float64)
+
+
+def build_render_scene(scene: SceneFile, device: str | torch.device = "cpu") -> RenderScene:
+    media = [load_medium(spec, i, device) for i, spec in enumerate(scene.volumes)]
+    return RenderScene(media, pack_suns(scene.suns), scene.sky_radiance, scene.camera)

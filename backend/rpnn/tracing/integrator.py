@@ -1,0 +1,177 @@
+"""The volumetric path integrator, shared by every image and every training sample.
+
+Estimator (unbiased up to the max-bounce cutoff, which Cycles shares):
+- camera ray -> delta-tracked collision against all media (the earliest real
+  collision of independent per-medium trackers, which is exact: the transmittances
+  multiply);
+- at each collision: throughput *= albedo; next-event estimation to every sun
+  (direction uniform over the sun's disc, ratio-tracked shadow transmittance,
+  phase function); then a phase-sampled continuation;
+- an escaping ray adds throughput x sky radiance;
+- Russian roulette on the throughput, survival min(1, max channel), no cap;
+- scatter vertices 0..max_bounces are shaded (direct sun and sky), a collision
+  beyond that ends the path: max_bounces = 0 is single scattering, as in Cycles.
+
+`inscattered_radiance` is the estimator the RPNN learns: L_i(x, w), the radiance
+scattered at x toward -w (w = direction of the ray that reached x) with the
+uncollided sunlight at x removed: the path after x, without next-event estimation
+at x itself. The full estimate at a collision is albedo * (direct sun + L_i).
+"""
+
+import math
+
+from numba import njit, prange
+
+from ..camera import generate_ray
+from ..lights import sample_sun_direction
+from ..phase import phase_eval, phase_sample_direction
+from ..rng import next_uniform, seed_state
+from ..phase import PHASE_PARAMS
+from ..volume.grid import ALBEDO_START, PHASE_START
+from .medium import sample_free_flight, transmittance
+
+# Random streams: separate seeds for image pixels and for L_i query points.
+STREAM_PIXELS = 0
+STREAM_INSCATTER = 1
+
+
+@njit(cache=True)
+def sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, t_max, state):
+    """(distance, medium index or -1, state) of the first real collision."""
+    best = t_max
+    hit = -1
+    for m in range(len(values)):
+        t, state = sample_free_flight(values[m], majorants[m], rows[m], ox, oy, oz, dx, dy, dz, best, state)
+        if t < best:
+            best = t
+            hit = m
+    return best, hit, state
+
+
+@njit(cache=True)
+def total_transmittance(values, majorants, rows, ox, oy, oz, dx, dy, dz, t_max, state):
+    tr = 1.0
+    for m in range(len(values)):
+        t_m, state = transmittance(values[m], majorants[m], rows[m], ox, oy, oz, dx, dy, dz, t_max, state)
+        tr *= t_m
+        if tr == 0.0:
+            break
+    return tr, state
+
+
+@njit(cache=True)
+def _direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state):
+    """Sum over suns of irradiance x phase x transmittance toward the sun."""
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    for s in range(suns.shape[0]):
+        lx, ly, lz, state = sample_sun_direction(suns[s], state)
+        p = phase_eval(phase, lx * dx + ly * dy + lz * dz)
+        tr, state = total_transmittance(values, majorants, rows, x, y, z, lx, ly, lz, math.inf, state)
+        w = p * tr
+        r += w * suns[s, 3]
+        g += w * suns[s, 4]
+        b += w * suns[s, 5]
+    return r, g, b, state
+
+
+@njit(cache=True)
+def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max_bounces, state):
+    """Radiance arriving at o from direction -d (propagating along -d), given that
+    `depth` scatter vertices precede this ray. Returns (r, g, b, first segment
+    collided, state)."""
+    tr_r = 1.0
+    tr_g = 1.0
+    tr_b = 1.0
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    collided_first = False
+    first = True
+    while True:
+        t, m, state = sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, math.inf, state)
+        if m < 0:
+            r += tr_r * sky[0]
+            g += tr_g * sky[1]
+            b += tr_b * sky[2]
+            break
+        if first:
+            collided_first = True
+            first = False
+        if depth > max_bounces:
+            break
+        ox += t * dx
+        oy += t * dy
+        oz += t * dz
+        row = rows[m]
+        tr_r *= row[ALBEDO_START]
+        tr_g *= row[ALBEDO_START + 1]
+        tr_b *= row[ALBEDO_START + 2]
+        phase = row[PHASE_START:PHASE_START + PHASE_PARAMS]
+        if suns.shape[0] > 0:
+            sr, sg, sb, state = _direct_sun(values, majorants, rows, suns, phase, ox, oy, oz, dx, dy, dz, state)
+            r += tr_r * sr
+            g += tr_g * sg
+            b += tr_b * sb
+        survive = min(1.0, max(tr_r, tr_g, tr_b))
+        if survive <= 0.0:
+            break
+        if survive < 1.0:
+            u, state = next_uniform(state)
+            if u >= survive:
+                break
+            tr_r /= survive
+            tr_g /= survive
+            tr_b /= survive
+        dx, dy, dz, state = phase_sample_direction(phase, dx, dy, dz, state)
+        depth += 1
+    return r, g, b, collided_first, state
+
+
+@njit(cache=True, parallel=True)
+def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample,
+                   max_bounces, accum):
+    """Add samples [first_sample, last_sample) of every pixel into accum (H, W, 4):
+    RGB radiance and alpha = 1 - transmittance along the camera ray (one binary
+    estimate per sample: did the camera ray collide)."""
+    height, width, _ = accum.shape
+    for pixel in prange(height * width):
+        py = pixel // width
+        px = pixel - py * width
+        for s in range(first_sample, last_sample):
+            state = seed_state(seed, STREAM_PIXELS * 0x100000000 + pixel, s)
+            u, state = next_uniform(state)
+            v, state = next_uniform(state)
+            ox, oy, oz, dx, dy, dz = generate_ray(cam, px, py, u, v)
+            r, g, b, hit, state = trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, 0,
+                                        max_bounces, state)
+            accum[py, px, 0] += r
+            accum[py, px, 1] += g
+            accum[py, px, 2] += b
+            if hit:
+                accum[py, px, 3] += 1.0
+
+
+@njit(cache=True, parallel=True)
+def inscattered_samples(values, majorants, rows, suns, sky, points, directions, phases, counts,
+                        seed, first_sample, max_bounces, sums, sums_sq):
+    """For point i, add `counts[i]` samples of L_i(points[i], directions[i]) (sample
+    indices first_sample[i] onward) into sums[i] and their squares into sums_sq[i].
+    `phases[i]` is the phase parameter row at the point."""
+    for i in prange(points.shape[0]):
+        x = points[i, 0]
+        y = points[i, 1]
+        z = points[i, 2]
+        for s in range(first_sample[i], first_sample[i] + counts[i]):
+            state = seed_state(seed, STREAM_INSCATTER * 0x100000000 + i, s)
+            dx, dy, dz, state = phase_sample_direction(phases[i], directions[i, 0], directions[i, 1],
+                                                       directions[i, 2], state)
+            r, g, b, _, state = trace(values, majorants, rows, suns, sky, x, y, z, dx, dy, dz, 1,
+                                      max_bounces, state)
+            sums[i, 0] += r
+            sums[i, 1] += g
+            sums[i, 2] += b
+            sums_sq[i, 0] += r * r
+            sums_sq[i, 1] += g * g
+            sums_sq[i, 2] += b * b

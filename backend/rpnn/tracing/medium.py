@@ -1,0 +1,174 @@
+"""Tracking in one heterogeneous medium against its majorant grid.
+
+Rays are given in world space with a unit direction, so the ray parameter t is a
+world distance everywhere. The ray is mapped into array coordinates (see
+rpnn.volume.grid) and walked through the coarse majorant cells with a 3D DDA; inside
+a cell the exponential free-flight sample uses the cell's majorant and restarts at
+the cell's exit, which is exact because the exponential distribution is memoryless.
+
+- `sample_free_flight`: delta tracking; returns the first real collision distance,
+  distributed with density sigma_t(t) T(t), or inf.
+- `transmittance`: ratio tracking with unbiased Russian roulette on small values;
+  an unbiased estimate of T(0, t_max).
+"""
+
+import math
+
+from numba import njit
+
+from ..rng import next_uniform
+from ..volume.grid import CELL, EXTINCTION
+
+_ROULETTE_BELOW = 0.1
+_ROULETTE_SURVIVAL = 0.5
+
+
+@njit(cache=True, inline="always")
+def density_at(values, qx, qy, qz):
+    """Trilinear density at array coordinates q (voxel centres at integers), zero
+    outside the grid."""
+    nx, ny, nz = values.shape
+    fx = math.floor(qx)
+    fy = math.floor(qy)
+    fz = math.floor(qz)
+    ix = int(fx)
+    iy = int(fy)
+    iz = int(fz)
+    tx = qx - fx
+    ty = qy - fy
+    tz = qz - fz
+    if ix >= 0 and iy >= 0 and iz >= 0 and ix + 1 < nx and iy + 1 < ny and iz + 1 < nz:
+        c00 = values[ix, iy, iz] * (1.0 - tz) + values[ix, iy, iz + 1] * tz
+        c01 = values[ix, iy + 1, iz] * (1.0 - tz) + values[ix, iy + 1, iz + 1] * tz
+        c10 = values[ix + 1, iy, iz] * (1.0 - tz) + values[ix + 1, iy, iz + 1] * tz
+        c11 = values[ix + 1, iy + 1, iz] * (1.0 - tz) + values[ix + 1, iy + 1, iz + 1] * tz
+        return ((c00 * (1.0 - ty) + c01 * ty) * (1.0 - tx) + (c10 * (1.0 - ty) + c11 * ty) * tx)
+    total = 0.0
+    for corner in range(8):
+        i = ix + (corner >> 2)
+        j = iy + ((corner >> 1) & 1)
+        k = iz + (corner & 1)
+        if 0 <= i < nx and 0 <= j < ny and 0 <= k < nz:
+            w = (tx if corner >> 2 else 1.0 - tx) * (ty if (corner >> 1) & 1 else 1.0 - ty) * \
+                (tz if corner & 1 else 1.0 - tz)
+            total += w * values[i, j, k]
+    return total
+
+
+@njit(cache=True, inline="always")
+def to_array_space(row, x, y, z):
+    return (row[0] * x + row[1] * y + row[2] * z + row[3],
+            row[4] * x + row[5] * y + row[6] * z + row[7],
+            row[8] * x + row[9] * y + row[10] * z + row[11])
+
+
+@njit(cache=True, inline="always")
+def to_array_direction(row, x, y, z):
+    return (row[0] * x + row[1] * y + row[2] * z,
+            row[4] * x + row[5] * y + row[6] * z,
+            row[8] * x + row[9] * y + row[10] * z)
+
+
+@njit(cache=True, inline="always")
+def _slab(o, d, lo, hi):
+    if d == 0.0:
+        if lo < o < hi:
+            return -math.inf, math.inf
+        return math.inf, -math.inf
+    inv = 1.0 / d
+    t0 = (lo - o) * inv
+    t1 = (hi - o) * inv
+    if t0 > t1:
+        return t1, t0
+    return t0, t1
+
+
+@njit(cache=True)
+def _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, ratio):
+    """Shared DDA walk. With ratio=False: delta tracking, returns (t_hit or inf, 1, state).
+    With ratio=True: ratio tracking up to t_max, returns (inf, T estimate, state)."""
+    sigma_scale = row[EXTINCTION]
+    cell = row[CELL]
+    qox, qoy, qoz = to_array_space(row, ox, oy, oz)
+    qdx, qdy, qdz = to_array_direction(row, dx, dy, dz)
+    nx, ny, nz = values.shape
+    a0, a1 = _slab(qox, qdx, -1.0, nx)
+    b0, b1 = _slab(qoy, qdy, -1.0, ny)
+    c0, c1 = _slab(qoz, qdz, -1.0, nz)
+    t = max(0.0, a0, b0, c0)
+    t_end = min(t_max, a1, b1, c1)
+    tr = 1.0
+    if t >= t_end or sigma_scale <= 0.0:
+        return math.inf, tr, state
+    mx, my, mz = majorant.shape
+    # Majorant-cell coordinates m = (q + 1) / cell.
+    mox = (qox + 1.0) / cell
+    moy = (qoy + 1.0) / cell
+    moz = (qoz + 1.0) / cell
+    mdx = qdx / cell
+    mdy = qdy / cell
+    mdz = qdz / cell
+    cx = min(max(int(math.floor(mox + t * mdx)), 0), mx - 1)
+    cy = min(max(int(math.floor(moy + t * mdy)), 0), my - 1)
+    cz = min(max(int(math.floor(moz + t * mdz)), 0), mz - 1)
+    step_x = 1 if mdx > 0.0 else -1
+    step_y = 1 if mdy > 0.0 else -1
+    step_z = 1 if mdz > 0.0 else -1
+    delta_x = abs(1.0 / mdx) if mdx != 0.0 else math.inf
+    delta_y = abs(1.0 / mdy) if mdy != 0.0 else math.inf
+    delta_z = abs(1.0 / mdz) if mdz != 0.0 else math.inf
+    next_x = ((cx + (1 if mdx > 0.0 else 0)) - mox) / mdx if mdx != 0.0 else math.inf
+    next_y = ((cy + (1 if mdy > 0.0 else 0)) - moy) / mdy if mdy != 0.0 else math.inf
+    next_z = ((cz + (1 if mdz > 0.0 else 0)) - moz) / mdz if mdz != 0.0 else math.inf
+    while t < t_end:
+        t_exit = min(next_x, next_y, next_z, t_end)
+        mu = majorant[cx, cy, cz] * sigma_scale
+        if mu > 0.0:
+            while True:
+                u, state = next_uniform(state)
+                t -= math.log(1.0 - u) / mu
+                if t >= t_exit:
+                    break
+                sigma = density_at(values, qox + t * qdx, qoy + t * qdy, qoz + t * qdz) * sigma_scale
+                if ratio:
+                    tr *= 1.0 - sigma / mu
+                    if tr < _ROULETTE_BELOW:
+                        u, state = next_uniform(state)
+                        if u >= _ROULETTE_SURVIVAL:
+                            return math.inf, 0.0, state
+                        tr /= _ROULETTE_SURVIVAL
+                else:
+                    u, state = next_uniform(state)
+                    if u * mu < sigma:
+                        return t, tr, state
+        t = t_exit
+        if next_x <= next_y and next_x <= next_z:
+            cx += step_x
+            next_x += delta_x
+            if cx < 0 or cx >= mx:
+                break
+        elif next_y <= next_z:
+            cy += step_y
+            next_y += delta_y
+            if cy < 0 or cy >= my:
+                break
+        else:
+            cz += step_z
+            next_z += delta_z
+            if cz < 0 or cz >= mz:
+                break
+    return math.inf, tr, state
+
+
+@njit(cache=True)
+def sample_free_flight(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state):
+    """Distance to the first real collision before t_max (inf if none)."""
+    t, _, state = _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, False)
+    return t, state
+
+
+@njit(cache=True)
+def transmittance(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state):
+    """Unbiased estimate of exp(-integral of sigma_t over [0, t_max])."""
+    _, tr, state = _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, True)
+    return tr, state

@@ -1,0 +1,155 @@
+"""A heterogeneous medium: dense densities over the active box, a majorant grid for
+tracking, a mip pyramid for the stencil descriptor.
+
+Coordinates: "array coordinates" q = index - index_min, so voxel (i, j, k) of
+`values` has its centre at q = (i, j, k) (OpenVDB convention: voxel centres at
+integer index coordinates). Density is trilinear between voxel centres and zero
+outside the active box, so the medium occupies the open box -1 < q < n.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from numba import njit, prange
+
+from ..errors import RpnnError
+from ..phase import PHASE_PARAMS
+
+MAJORANT_CELL = 8  # voxels per majorant cell edge
+
+# Layout of a packed medium row (float64), read by rpnn.tracing.medium.
+WORLD_TO_ARRAY = slice(0, 12)  # 3x4 affine, world point -> array coordinates q
+EXTINCTION = 12  # extinction per world unit at grid value 1
+ALBEDO_START = 13  # RGB
+PHASE_START = 16  # PHASE_PARAMS values
+CELL = PHASE_START + PHASE_PARAMS
+MEDIUM_ROW = CELL + 1
+
+
+@dataclass
+class Medium:
+    """One volume object as the tracer sees it."""
+
+    name: str
+    values: torch.Tensor  # float32 (nx, ny, nz) grid values, CPU or CUDA
+    index_min: np.ndarray  # int index coordinate of values[0, 0, 0]
+    index_to_world: np.ndarray  # 4x4 float64
+    extinction: float  # per world unit at grid value 1
+    albedo: np.ndarray  # RGB single-scattering albedo
+    phase: np.ndarray  # phase parameter row, see rpnn.phase
+    majorant: torch.Tensor = field(init=False)  # float32 coarse per-cell maximum of `values`
+    _mips: list[torch.Tensor] | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        check_densities(self.values, self.name)
+        self.majorant = torch.from_numpy(majorant_grid(self.values.cpu().numpy(), MAJORANT_CELL)).to(
+            self.values.device)
+
+    @property
+    def array_to_world(self) -> np.ndarray:
+        shift = np.eye(4)
+        shift[:3, 3] = self.index_min
+        return self.index_to_world @ shift
+
+    def world_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned world box around the region where density can be nonzero."""
+        n = np.array(self.values.shape, dtype=np.float64)
+        corners = np.array([[x, y, z, 1.0] for x in (-1.0, n[0]) for y in (-1.0, n[1]) for z in (-1.0, n[2])])
+        world = corners @ self.array_to_world.T
+        return world[:, :3].min(axis=0), world[:, :3].max(axis=0)
+
+    def packed(self) -> np.ndarray:
+        row = np.zeros(MEDIUM_ROW)
+        row[WORLD_TO_ARRAY] = np.linalg.inv(self.array_to_world)[:3, :4].ravel()
+        row[EXTINCTION] = self.extinction
+        row[ALBEDO_START:ALBEDO_START + 3] = self.albedo
+        row[PHASE_START:PHASE_START + PHASE_PARAMS] = self.phase
+        row[CELL] = MAJORANT_CELL
+        return row
+
+    def mip_pyramid(self, levels: int) -> list[torch.Tensor]:
+        """Level 0 is `values`; level k averages 2^k voxels per axis (box filter), so
+        a level's voxel is 2^k index units wide with its centre at the mean of the
+        fine centres it covers. Computed once, on the grid's device."""
+        if self._mips is None or len(self._mips) < levels:
+            self._mips = build_mip_pyramid(self.values, levels)
+        return self._mips[:levels]
+
+
+def check_densities(values: torch.Tensor, name: str) -> None:
+    if values.numel() == 0 or min(values.shape) == 0:
+        raise RpnnError(f"volume '{name}': the density grid has zero resolution",
+                        "export a volume with at least one active voxel")
+    if not bool(torch.isfinite(values).all()):
+        raise RpnnError(f"volume '{name}': the density grid contains NaN or infinite values",
+                        "fix the simulation or clamp the grid before export")
+    if float(values.min()) < 0.0:
+        raise RpnnError(f"volume '{name}': the density grid has negative values (min {float(values.min()):g})",
+                        "clamp densities to be >= 0 before export")
+
+
+@njit(cache=True, parallel=True)
+def majorant_grid(values: np.ndarray, cell: int) -> np.ndarray:
+    """Per-cell maximum density over all voxels that can influence a trilinear lookup
+    inside the cell. Cell c spans array coordinates [c*cell - 1, (c+1)*cell - 1), so
+    the grid covers the whole medium box [-1, n]."""
+    nx, ny, nz = values.shape
+    mx = (nx + cell) // cell
+    my = (ny + cell) // cell
+    mz = (nz + cell) // cell
+    out = np.zeros((mx, my, mz), dtype=np.float32)
+    for cx in prange(mx):
+        x0 = max(cx * cell - 1, 0)
+        x1 = min((cx + 1) * cell, nx - 1)
+        for cy in range(my):
+            y0 = max(cy * cell - 1, 0)
+            y1 = min((cy + 1) * cell, ny - 1)
+            for cz in range(mz):
+                z0 = max(cz * cell - 1, 0)
+                z1 = min((cz + 1) * cell, nz - 1)
+                m = np.float32(0.0)
+                for i in range(x0, x1 + 1):
+                    for j in range(y0, y1 + 1):
+                        for k in range(z0, z1 + 1):
+                            if values[i, j, k] > m:
+                                m = values[i, j, k]
+                out[cx, cy, cz] = m
+    return out
+
+
+def build_mip_pyramid(values: torch.Tensor, levels: int) -> list[torch.Tensor]:
+    pyramid = [values]
+    for _ in range(1, levels):
+        finer = pyramid[-1]
+        # Odd sizes get one zero voxel (the medium is zero outside the box) so every
+        # coarse voxel covers exactly 2x2x2 fine ones.
+        pad = [0, finer.shape[2] % 2, 0, finer.shape[1] % 2, 0, finer.shape[0] % 2]
+        padded = torch.nn.functional.pad(finer[None, None], pad)
+        pyramid.append(torch.nn.functional.avg_pool3d(padded, 2)[0, 0])
+    return pyramid
+
+
+def trilinear(values: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """Batched trilinear lookup at array coordinates q (..., 3), zero outside the grid.
+
+    The torch twin of the tracer's scalar lookup (tested to agree), for the
+    descriptor, which gathers many points at once on CPU or CUDA.
+    """
+    n = torch.tensor(values.shape, device=q.device)
+    base = torch.floor(q)
+    frac = q - base
+    base = base.long()
+    out = torch.zeros(q.shape[:-1], dtype=values.dtype, device=q.device)
+    flat = values.reshape(-1)
+    for corner in range(8):
+        offset = torch.tensor([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1], device=q.device)
+        idx = base + offset
+        w = torch.prod(torch.where(offset.bool(), frac, 1.0 - frac), dim=-1).to(values.dtype)
+        inside = ((idx >= 0) & (idx < n)).all(dim=-1)
+        lin = (idx[..., 0] * n[1] + idx[..., 1]) * n[2] + idx[..., 2]
+        out += torch.where(inside, flat[lin.clamp(0, flat.numel() - 1)], 0.0) * w
+    return out
+
