@@ -1,0 +1,66 @@
+"""The in-scattered radiance estimator L_i(x, w) with a confidence interval.
+
+Two stages keep the estimate unbiased: a pilot batch estimates the variance and
+fixes the sample count needed for the requested relative 95% half-width; the
+reported mean and interval then come from fresh samples only, so the stopping
+decision never depends on the samples being averaged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..scene.build import RenderScene
+from .integrator import inscattered_samples
+
+Z_95 = 1.959964
+
+
+@dataclass
+class InscatterEstimate:
+    mean: np.ndarray  # (N, 3) L_i per point
+    half_width: np.ndarray  # (N, 3) 95% confidence half-width of the mean
+    samples: np.ndarray  # (N,) samples averaged per point (pilot excluded)
+
+
+def _moments(scene_args, points, directions, phases, counts, first, seed, max_bounces):
+    n = points.shape[0]
+    sums = np.zeros((n, 3))
+    sums_sq = np.zeros((n, 3))
+    inscattered_samples(*scene_args, points, directions, phases, counts, seed, first, max_bounces, sums, sums_sq)
+    c = np.maximum(counts, 1)[:, None].astype(np.float64)
+    mean = sums / c
+    var = np.maximum(sums_sq / c - mean * mean, 0.0) * c / np.maximum(c - 1.0, 1.0)
+    return mean, var
+
+
+def estimate_inscattered(scene: RenderScene, points: np.ndarray, directions: np.ndarray, phases: np.ndarray,
+                         max_bounces: int, seed: int = 0, relative_half_width: float = 0.02,
+                         pilot_samples: int = 32, max_samples: int = 65536) -> InscatterEstimate:
+    """L_i at world `points` (N, 3) for rays travelling along unit `directions` (N, 3),
+    with `phases` (N, PHASE_PARAMS) the phase function at each point.
+
+    The sample count per point targets a 95% half-width of `relative_half_width`
+    times the mean (on the channel mean), clamped to [pilot_samples, max_samples];
+    points whose target exceeds max_samples report their wider interval.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    directions = np.ascontiguousarray(directions, dtype=np.float64)
+    phases = np.ascontiguousarray(phases, dtype=np.float64)
+    n = points.shape[0]
+    args = scene.kernel_arguments()
+    pilot = np.full(n, pilot_samples, dtype=np.int64)
+    zero = np.zeros(n, dtype=np.int64)
+    mean, var = _moments(args, points, directions, phases, pilot, zero, seed, max_bounces)
+    luminance_mean = mean.mean(axis=1)
+    luminance_var = var.mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        needed = (Z_95 * np.sqrt(luminance_var) / (relative_half_width * luminance_mean)) ** 2
+    needed = np.where(np.isfinite(needed), needed, pilot_samples)
+    counts = np.clip(np.ceil(needed), pilot_samples, max_samples).astype(np.int64)
+    mean, var = _moments(args, points, directions, phases, counts, pilot, seed, max_bounces)
+    half_width = Z_95 * np.sqrt(var / counts[:, None])
+    return InscatterEstimate(mean, half_width, counts)
+

@@ -1,0 +1,129 @@
+"""Analytic checks of the path tracer: Beer-Lambert, white furnace, single scattering."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from rpnn.render import render_path_traced
+from rpnn.rng import seed_state
+from rpnn.scene.build import build_render_scene
+from rpnn.scene.format import load_scene_file
+from rpnn.tracing.integrator import sample_collision, total_transmittance
+from rpnn.volume.grid import trilinear
+from scenes import box_matrix, orthographic_camera_down, scene_dict, write_grid, write_scene
+
+
+def _scene(tmp_path, values, **kwargs):
+    vdb = write_grid(tmp_path, values)
+    n = values.shape[0]
+    path = write_scene(tmp_path, scene_dict(str(vdb), kwargs.pop("matrix", box_matrix(2.0, n)), **kwargs))
+    return build_render_scene(load_scene_file(path))
+
+
+def _optical_depth(medium, origin, direction, length, steps=4000):
+    """Midpoint-rule integral of sigma_t along a ray, with the torch trilinear lookup."""
+    t = (np.arange(steps) + 0.5) * (length / steps)
+    world = origin[None, :] + t[:, None] * direction[None, :]
+    world_to_array = np.linalg.inv(medium.array_to_world)
+    q = world @ world_to_array[:3, :3].T + world_to_array[:3, 3]
+    density = trilinear(medium.values.double(), torch.from_numpy(q)).numpy()
+    return medium.extinction * density.sum() * (length / steps)
+
+
+@pytest.mark.parametrize("density", [0.5, 3.0])
+def test_beer_lambert_homogeneous_box(tmp_path, density):
+    # A constant 16^3 grid; along an axis the trilinear profile integrates to exactly
+    # n voxels, so the optical depth through the box is density * n * voxel = density * 2.
+    scene = _scene(tmp_path, np.ones((16, 16, 16), np.float32), density=density)
+    values, majorants, rows, _, _ = scene.kernel_arguments()
+    expected = math.exp(-density * 2.0)
+    n = 20000
+    ratio = np.empty(n)
+    escaped = 0
+    for i in range(n):
+        ratio[i], _ = total_transmittance(values, majorants, rows, 0.1, -5.0, 0.2, 0.0, 1.0, 0.0, math.inf,
+                                          np.uint64(seed_state(7, 0, i)))
+        _, hit, _ = sample_collision(values, majorants, rows, 0.1, -5.0, 0.2, 0.0, 1.0, 0.0, math.inf,
+                                     np.uint64(seed_state(8, 0, i)))
+        escaped += hit < 0
+    assert abs(ratio.mean() - expected) < 4 * ratio.std() / math.sqrt(n) + 1e-9
+    sigma = math.sqrt(expected * (1 - expected) / n)
+    assert abs(escaped / n - expected) < 4 * sigma
+
+
+def test_transmittance_heterogeneous_matches_quadrature(tmp_path):
+    rng = np.random.default_rng(3)
+    values = rng.uniform(0.0, 2.0, (12, 12, 12)).astype(np.float32)
+    scene = _scene(tmp_path, values, density=0.8)
+    medium = scene.media[0]
+    values_l, majorants, rows, _, _ = scene.kernel_arguments()
+    origin = np.array([-3.0, -2.0, 0.3])
+    direction = np.array([1.0, 0.7, -0.1])
+    direction /= np.linalg.norm(direction)
+    expected = math.exp(-_optical_depth(medium, origin, direction, 8.0))
+    n = 20000
+    est = np.empty(n)
+    for i in range(n):
+        est[i], _ = total_transmittance(values_l, majorants, rows, *origin, *direction, math.inf, np.uint64(seed_state(1, 0, i)))
+    assert 0.05 < expected < 0.9
+    assert abs(est.mean() - expected) < 4 * est.std() / math.sqrt(n)
+
+
+@pytest.mark.parametrize("phase", [{"type": "henyey_greenstein", "g": 0.8},
+                                   {"type": "mie", "diameter_um": 10.0}])
+def test_white_furnace(tmp_path, phase):
+    # Albedo 1 under a uniform sky of radiance 1: every path returns exactly 1.
+    rng = np.random.default_rng(0)
+    values = rng.uniform(0.0, 1.0, (10, 10, 10)).astype(np.float32)
+    scene = _scene(tmp_path, values, density=6.0, albedo=(1, 1, 1), sky=(1, 1, 1), phase=phase, max_bounces=100000)
+    image = render_path_traced(scene, 8, 0, 100000).rgba
+    assert image[..., 3].max() > 0.5  # the camera really sees the medium
+    np.testing.assert_allclose(image[..., :3], 1.0, atol=1e-5)
+
+
+def test_furnace_with_absorption_is_darker(tmp_path):
+    values = np.ones((8, 8, 8), np.float32)
+    scene = _scene(tmp_path, values, density=4.0, albedo=(0.5, 0.5, 0.5), sky=(1, 1, 1))
+    image = render_path_traced(scene, 16, 0, 64).rgba
+    seen = image[..., 3] > 0.99
+    assert seen.any() and image[seen][:, :3].mean() < 0.9
+
+
+@pytest.mark.parametrize("g", [0.6, -0.4])
+def test_single_scattering_matches_numerical_integral(tmp_path, g):
+    rng = np.random.default_rng(5)
+    values = rng.uniform(0.2, 1.0, (12, 12, 12)).astype(np.float32)
+    toward_sun = np.array([0.6, 0.0, 0.8])
+    irradiance = 2.0
+    albedo = 0.8
+    camera = orthographic_camera_down((0.1, -0.2, 5.0), 1e-4, resolution=(1, 1))
+    scene = _scene(tmp_path, values, density=1.2, albedo=(albedo,) * 3, phase={"type": "henyey_greenstein", "g": g},
+                   suns=[{"direction": list(-toward_sun), "irradiance": [irradiance] * 3, "angle": 0.0}],
+                   camera=camera, max_bounces=0)
+    medium = scene.media[0]
+    # L = int sigma_t(t) T_cam(t) albedo p(l . d) E T_sun(x(t)) dt along the ray down from z = 5.
+    origin = np.array([0.1, -0.2, 5.0])
+    d = np.array([0.0, 0.0, -1.0])
+    mu = toward_sun @ d
+    phase = (1 - g * g) / (4 * math.pi * (1 + g * g - 2 * g * mu) ** 1.5)
+    steps = 600
+    length = 10.0
+    dt = length / steps
+    world_to_array = np.linalg.inv(medium.array_to_world)
+    total = 0.0
+    tau = 0.0
+    for i in range(steps):
+        x = origin + (i + 0.5) * dt * d
+        q = world_to_array[:3, :3] @ x + world_to_array[:3, 3]
+        sigma = medium.extinction * float(trilinear(medium.values.double(), torch.from_numpy(q[None]))[0])
+        t_cam = math.exp(-(tau + 0.5 * sigma * dt))
+        t_sun = math.exp(-_optical_depth(medium, x, toward_sun, 6.0, steps=300))
+        total += sigma * t_cam * albedo * phase * irradiance * t_sun * dt
+        tau += sigma * dt
+    samples = 40000
+    image = render_path_traced(scene, samples, 3, 0).rgba
+    # Per-sample spread bounded by the largest single-sample contribution (albedo p E).
+    assert image[0, 0, 0] == pytest.approx(total, rel=0.03)
+    assert total > 0.01

@@ -1,0 +1,87 @@
+"""Rendering: determinism, camera framing, EXR output."""
+
+import math
+
+import numpy as np
+import pytest
+
+from rpnn.camera import Camera, generate_ray
+from rpnn.image_io import read_exr, write_exr
+from rpnn.render import render_path_traced
+from rpnn.scene.build import build_render_scene, object_space_density_factor
+from rpnn.scene.format import load_scene_file
+from scenes import box_matrix, perspective_camera, scene_dict, write_grid, write_scene
+
+
+@pytest.fixture
+def scene(tmp_path):
+    values = np.random.default_rng(0).uniform(0, 1, (8, 8, 8)).astype(np.float32)
+    path = write_scene(tmp_path, scene_dict(str(write_grid(tmp_path, values)), box_matrix(2.0, 8), density=3.0,
+                                            suns=[{"direction": [0, 0, -1], "irradiance": [2, 2, 2], "angle": 0.02}],
+                                            sky=(0.1, 0.1, 0.1),
+                                            camera=perspective_camera((0, -4, 0), (16, 16), focal_length_mm=25.0)))
+    return build_render_scene(load_scene_file(path))
+
+
+def test_same_seed_same_image_whatever_the_batching(scene):
+    a = render_path_traced(scene, 6, 5, 32).rgba
+    b = render_path_traced(scene, 6, 5, 32, batch=4).rgba
+    c = render_path_traced(scene, 6, 6, 32).rgba
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a - c).max() > 1e-3
+
+
+def test_alpha_is_one_minus_camera_transmittance(scene):
+    image = render_path_traced(scene, 64, 0, 8).rgba
+    assert image[0, 0, 3] == 0.0  # corner ray misses the box
+    assert 0.5 < image[8, 8, 3] <= 1.0
+
+
+def _camera(**kwargs):
+    return Camera(camera_to_world=np.eye(4), projection="perspective", width=kwargs.pop("width", 200),
+                  height=kwargs.pop("height", 100), **kwargs)
+
+
+def test_view_plane_follows_blender_sensor_fit_and_shift():
+    # Landscape, auto fit: the sensor width spans the image width.
+    xmin, xmax, ymin, ymax = _camera().view_plane()
+    assert (xmax - xmin) == pytest.approx(36.0 / 50.0)
+    assert (ymax - ymin) == pytest.approx(18.0 / 50.0)
+    # Portrait, auto fit: the sensor *width* spans the larger (vertical) dimension.
+    xmin, xmax, ymin, ymax = _camera(width=100, height=200).view_plane()
+    assert (ymax - ymin) == pytest.approx(36.0 / 50.0)
+    # Vertical fit uses the sensor height; shift is in units of the fitted dimension.
+    xmin, xmax, ymin, ymax = _camera(sensor_fit="vertical", shift=(0.5, 0.0)).view_plane()
+    assert (ymax - ymin) == pytest.approx(24.0 / 50.0)
+    assert 0.5 * (xmin + xmax) == pytest.approx(0.5 * 24.0 / 50.0 * 1.0)
+    # Orthographic: ortho_scale spans the fitted dimension, in scene units.
+    ortho = Camera(np.eye(4), "orthographic", 200, 100, ortho_scale=4.0).view_plane()
+    assert ortho == pytest.approx((-2.0, 2.0, -1.0, 1.0))
+    # Pixel aspect scales the vertical extent.
+    xmin, xmax, ymin, ymax = _camera(pixel_aspect=(1.0, 2.0)).view_plane()
+    assert (ymax - ymin) == pytest.approx(36.0 / 50.0)
+
+
+def test_rays_look_down_minus_z_with_row_zero_at_the_top():
+    cam = _camera(width=2, height=2).packed()
+    _, _, _, dx, dy, dz = generate_ray(cam, 0, 0, 0.5, 0.5)
+    assert dz < 0 and dx < 0 and dy > 0  # top-left pixel
+    _, _, _, dx, dy, dz = generate_ray(cam, 1, 1, 0.0, 0.0)
+    assert (dx, dy, dz) == pytest.approx((0.0, 0.0, -1.0))
+
+
+def test_object_space_density_follows_cycles():
+    assert object_space_density_factor(np.diag([2.0, 2.0, 2.0, 1.0])) == pytest.approx(0.5)
+    # Non-uniform scale: 1 / |M (1,1,1)/sqrt(3)|, Cycles' object_volume_density.
+    assert object_space_density_factor(np.diag([1.0, 2.0, 3.0, 1.0])) == pytest.approx(1 / math.sqrt(14 / 3))
+
+
+def test_exr_round_trip_and_atomic_overwrite(tmp_path):
+    image = np.random.default_rng(0).uniform(0, 5, (7, 9, 4)).astype(np.float32)
+    path = tmp_path / "a.exr"
+    write_exr(path, image)
+    np.testing.assert_array_equal(read_exr(path), image)
+    with pytest.raises(ValueError):
+        write_exr(path, image[..., :3])
+    np.testing.assert_array_equal(read_exr(path), image)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.exr"]
