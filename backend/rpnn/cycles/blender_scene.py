@@ -46,14 +46,22 @@ def _material(volume: dict) -> bpy.types.Material:
     albedo = [float(c) for c in volume["albedo"]] + [1.0]
     phase = volume.get("phase", {"type": "henyey_greenstein", "g": 0.0})
     if phase["type"] == "mie":
+        # The grid must drive the density through an Attribute node: Cycles bounds a
+        # volume by the active voxels of the grids its shader reads.
+        attribute = tree.nodes.new("ShaderNodeAttribute")
+        attribute.attribute_name = volume.get("grid", "density")
+        scale = tree.nodes.new("ShaderNodeMath")
+        scale.operation = "MULTIPLY"
+        scale.inputs[1].default_value = float(volume["density"])
+        tree.links.new(attribute.outputs["Fac"], scale.inputs[0])
         scatter = tree.nodes.new("ShaderNodeVolumeScatter")
         scatter.phase = "MIE"
         scatter.inputs["Diameter"].default_value = float(phase["diameter_um"])
         scatter.inputs["Color"].default_value = albedo
-        scatter.inputs["Density"].default_value = float(volume["density"])
         absorb = tree.nodes.new("ShaderNodeVolumeAbsorption")
         absorb.inputs["Color"].default_value = albedo
-        absorb.inputs["Density"].default_value = float(volume["density"])
+        tree.links.new(scale.outputs[0], scatter.inputs["Density"])
+        tree.links.new(scale.outputs[0], absorb.inputs["Density"])
         add = tree.nodes.new("ShaderNodeAddShader")
         tree.links.new(scatter.outputs[0], add.inputs[0])
         tree.links.new(absorb.outputs[0], add.inputs[1])
