@@ -1,0 +1,136 @@
+"""Bad input: a clear error naming the file or field and the fix, exit status 2, and
+no output written (an earlier good output survives)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from rpnn.cli import main
+from rpnn.volume.vdb import openvdb_module
+from scenes import box_matrix, scene_dict, write_grid, write_scene
+
+
+@pytest.fixture
+def good(tmp_path):
+    vdb = write_grid(tmp_path, np.ones((4, 4, 4), np.float32))
+    return scene_dict(str(vdb), box_matrix(1.0, 4), samples=1)
+
+
+def _run(tmp_path, scene, capsys):
+    path = tmp_path / "bad.json"
+    path.write_text(scene if isinstance(scene, str) else json.dumps(scene))
+    output = tmp_path / "out.exr"
+    output.write_bytes(b"previous good render")
+    status = main(["render", str(path), "-o", str(output), "--progress", "none"])
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert output.read_bytes() == b"previous good render"
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+    return err
+
+
+def _with(scene, path, value):
+    scene = json.loads(json.dumps(scene))
+    target = scene
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = value
+    return scene
+
+
+def test_good_scene_renders(tmp_path, good, capsys):
+    path = write_scene(tmp_path, good)
+    assert main(["render", str(path), "-o", str(tmp_path / "ok.exr"), "--progress", "none"]) == 0
+    assert (tmp_path / "ok.exr").stat().st_size > 0
+
+
+def test_missing_vdb(tmp_path, good, capsys):
+    err = _run(tmp_path, _with(good, ["volumes", 0, "vdb"], str(tmp_path / "nope.vdb")), capsys)
+    assert "volumes[0].vdb" in err and "does not exist" in err and "fix:" in err
+
+
+def test_unreadable_vdb(tmp_path, good, capsys):
+    (tmp_path / "junk.vdb").write_bytes(b"not a vdb at all")
+    err = _run(tmp_path, _with(good, ["volumes", 0, "vdb"], str(tmp_path / "junk.vdb")), capsys)
+    assert "not a readable OpenVDB file" in err
+
+
+def test_missing_grid(tmp_path, good, capsys):
+    err = _run(tmp_path, _with(good, ["volumes", 0, "grid"], "temperature"), capsys)
+    assert "no grid named 'temperature'" in err and "density" in err
+
+
+def test_non_float_grid(tmp_path, good, capsys):
+    vdb = openvdb_module()
+    grid = vdb.Int32Grid()
+    grid.copyFromArray(np.ones((3, 3, 3), np.int32))
+    grid.name = "density"
+    vdb.write(str(tmp_path / "int.vdb"), grids=[grid])
+    err = _run(tmp_path, _with(good, ["volumes", 0, "vdb"], str(tmp_path / "int.vdb")), capsys)
+    assert "not a float grid" in err
+
+
+@pytest.mark.parametrize("value, words", [(np.nan, "NaN"), (np.inf, "infinite"), (-0.5, "negative")])
+def test_bad_density_values(tmp_path, good, capsys, value, words):
+    vdb_module = openvdb_module()
+    grid = vdb_module.FloatGrid()
+    grid.copyFromArray(np.ones((4, 4, 4), np.float32))
+    grid.getAccessor().setValueOn((2, 2, 2), float(value))
+    grid.name = "density"
+    vdb = tmp_path / "badvalues.vdb"
+    vdb_module.write(str(vdb), grids=[grid])
+    err = _run(tmp_path, _with(good, ["volumes", 0, "vdb"], str(vdb)), capsys)
+    assert words in err
+
+
+def test_empty_grid(tmp_path, good, capsys):
+    vdb = write_grid(tmp_path, np.zeros((4, 4, 4), np.float32), "empty.vdb")
+    err = _run(tmp_path, _with(good, ["volumes", 0, "vdb"], str(vdb)), capsys)
+    assert "no active voxels" in err
+
+
+def test_zero_resolution(tmp_path, good, capsys):
+    err = _run(tmp_path, _with(good, ["camera", "resolution"], [0, 16]), capsys)
+    assert "camera.resolution" in err and "zero resolution" in err
+
+
+def test_malformed_json(tmp_path, capsys):
+    err = _run(tmp_path, '{"format": "rpnn-scene", "version": 1,', capsys)
+    assert "not valid JSON" in err and "line 1" in err
+
+
+def test_unknown_version(tmp_path, good, capsys):
+    err = _run(tmp_path, _with(good, ["version"], 99), capsys)
+    assert "unknown version 99" in err
+
+
+def test_zero_length_sun_direction(tmp_path, good, capsys):
+    scene = _with(good, ["suns"], [{"direction": [0, 0, 0], "irradiance": [1, 1, 1]}])
+    err = _run(tmp_path, scene, capsys)
+    assert "suns[0].direction" in err and "zero length" in err
+
+
+@pytest.mark.parametrize("path, value, field", [
+    (["volumes", 0, "density"], -1.0, "volumes[0].density"),
+    (["volumes", 0, "albedo"], [1, 1], "volumes[0].albedo"),
+    (["volumes", 0, "phase", "type"], "rayleigh", "volumes[0].phase.type"),
+    (["volumes", 0, "index_to_world"], [[0, 0, 0, 0]] * 3 + [[0, 0, 0, 1]], "volumes[0].index_to_world"),
+    (["camera", "projection"], "fisheye", "camera.projection"),
+    (["render", "samples"], 0, "render.samples"),
+    (["volumes"], [], "volumes"),
+])
+def test_invalid_fields_name_the_field(tmp_path, good, capsys, path, value, field):
+    err = _run(tmp_path, _with(good, path, value), capsys)
+    assert f"'{field}'" in err
+
+
+def test_unwritable_output_folder(tmp_path, good, capsys):
+    path = write_scene(tmp_path, good)
+    status = main(["render", str(path), "-o", str(tmp_path / "missing" / "out.exr"), "--progress", "none"])
+    assert status == 2 and "does not exist" in capsys.readouterr().err
+
+
+def test_rpnn_method_not_yet_available(tmp_path, good, capsys):
+    err = _run(tmp_path, _with(good, ["render", "method"], "rpnn"), capsys)
+    assert "RPNN method is not available" in err
