@@ -127,8 +127,10 @@ def build_mip_pyramid(values: torch.Tensor, levels: int) -> list[torch.Tensor]:
         # Odd sizes get one zero voxel (the medium is zero outside the box) so every
         # coarse voxel covers exactly 2x2x2 fine ones.
         pad = [0, finer.shape[2] % 2, 0, finer.shape[1] % 2, 0, finer.shape[0] % 2]
-        padded = torch.nn.functional.pad(finer[None, None], pad)
-        pyramid.append(torch.nn.functional.avg_pool3d(padded, 2)[0, 0])
+        batched = finer[None, None]
+        if any(pad):  # padding copies the level: only when a size is odd
+            batched = torch.nn.functional.pad(batched, pad)
+        pyramid.append(torch.nn.functional.avg_pool3d(batched, 2)[0, 0])
     return pyramid
 
 

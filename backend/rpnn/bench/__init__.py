@@ -1,0 +1,1 @@
+"""Benchmarks: each prints ratios against a baseline run side by side on this machine."""

@@ -1,0 +1,151 @@
+"""`rpnn bench pt`: our path tracer against Cycles at equal error, same machine and threads.
+
+Both renderers render the same scene file over a ladder of sample counts. The error
+of each rung is relMSE (eps 0.01) against a reference: the mean of a high-sample
+render by each renderer (both unbiased, so their mean is the better reference; the
+relMSE between the two references is printed as their agreement). Times are wall
+times of a whole render inside an already started process: for us scene loading
+plus sampling (the compiled kernels are cached and warmed up first), for Cycles
+`bpy.ops.render.render`, which includes its scene sync and volume octree build.
+The equal-error ratio at a Cycles rung is the time we need for Cycles' error there
+(log-log interpolation along our ladder) over Cycles' time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..commands import set_threads
+from ..compare import hdr_flip, relmse
+from ..cycles.runner import render_with_cycles
+from ..errors import RpnnError
+from ..image_io import read_exr, to_srgb8, write_exr, write_png
+from ..render import render_path_traced
+from ..scene.build import build_render_scene
+from ..scene.format import load_scene_file
+from .memory import measure as measure_memory
+
+DEFAULT_SCENE = Path(__file__).parents[3] / "samples" / "scenes" / "cumulus.json"
+
+
+def _time_to_reach(error: float, times: np.ndarray, errors: np.ndarray) -> float:
+    """Time at which our error curve reaches `error`, interpolating log t against log e
+    (extrapolating with the end segments)."""
+    log_t = np.log(times)
+    log_e = np.log(errors)
+    order = np.argsort(log_e)
+    log_t, log_e = log_t[order], log_e[order]
+    target = math.log(error)
+    if target <= log_e[0]:
+        i = 0
+    elif target >= log_e[-1]:
+        i = len(log_e) - 2
+    else:
+        i = int(np.searchsorted(log_e, target)) - 1
+    slope = (log_t[i + 1] - log_t[i]) / (log_e[i + 1] - log_e[i])
+    return float(math.exp(log_t[i] + slope * (target - log_e[i])))
+
+
+def _scene_copy(scene_path: Path, width: int | None, folder: Path) -> Path:
+    data = json.loads(scene_path.read_text())
+    for volume in data["volumes"]:
+        vdb = Path(volume["vdb"])
+        volume["vdb"] = str(vdb if vdb.is_absolute() else (scene_path.parent / vdb).resolve())
+    if width is not None:
+        w, h = data["camera"]["resolution"]
+        data["camera"]["resolution"] = [width, max(1, round(h * width / w))]
+    path = folder / "scene.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def bench_pt(args: argparse.Namespace) -> None:
+    scene_path = args.scene or DEFAULT_SCENE
+    try:
+        ladder = sorted({int(v) for v in args.ladder.split(",")})
+    except ValueError as exc:
+        raise RpnnError(f"--ladder '{args.ladder}' is not a list of sample counts", "e.g. --ladder 1,2,4,8") from exc
+    if len(ladder) < 2 or ladder[0] < 1:
+        raise RpnnError("--ladder needs at least two positive sample counts", "e.g. --ladder 1,2,4,8")
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    set_threads(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        scene_file = load_scene_file(_scene_copy(scene_path, args.resolution, Path(tmp)))
+        settings = scene_file.render
+        cam = scene_file.camera
+        print(f"scene {scene_path.name} at {cam.width}x{cam.height}, max bounces {settings.max_bounces}, "
+              f"{args.threads} threads; ladder {ladder}, references {args.reference_samples} spp", flush=True)
+        render_path_traced(build_render_scene(scene_file), 1, 0, settings.max_bounces)  # compile / warm up
+
+        def ours(samples: int, seed: int) -> tuple[np.ndarray, float, float]:
+            start = time.perf_counter()
+            result = render_path_traced(build_render_scene(scene_file), samples, seed, settings.max_bounces)
+            return result.rgba, time.perf_counter() - start, result.paths / result.seconds
+
+        def cycles(samples: int, seed: int) -> tuple[np.ndarray, float]:
+            path = Path(tmp) / f"cycles_{samples}_{seed}.exr"
+            run = render_with_cycles(scene_file, path, samples, settings.max_bounces, args.threads, seed=seed)
+            return read_exr(path), run.seconds
+
+        ref_ours, t_ref_ours, _ = ours(args.reference_samples, 1000)
+        ref_cycles, t_ref_cycles = cycles(args.reference_samples, 1000)
+        reference = 0.5 * (ref_ours + ref_cycles)
+        write_exr(out / "reference.exr", reference)
+        write_png(out / "reference.png", to_srgb8(reference[..., :3]))
+        agreement = relmse(ref_ours, ref_cycles)
+        rows = []
+        for spp in ladder:
+            image, seconds, pps = ours(spp, 1)
+            rows.append(dict(renderer="ours", spp=spp, seconds=seconds, paths_per_second=pps,
+                             relmse=relmse(image, reference), flip=hdr_flip(image, reference)))
+            image, seconds = cycles(spp, 1)
+            rows.append(dict(renderer="cycles", spp=spp, seconds=seconds,
+                             paths_per_second=spp * cam.width * cam.height / seconds,
+                             relmse=relmse(image, reference), flip=hdr_flip(image, reference)))
+            print(f"  {spp:5d} spp  ours {rows[-2]['seconds']:7.2f} s relMSE {rows[-2]['relmse']:.4g}   "
+                  f"cycles {rows[-1]['seconds']:7.2f} s relMSE {rows[-1]['relmse']:.4g}", flush=True)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    with open(out / "bench_pt.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    mine = [r for r in rows if r["renderer"] == "ours"]
+    theirs = [r for r in rows if r["renderer"] == "cycles"]
+    times = np.array([r["seconds"] for r in mine])
+    errors = np.array([r["relmse"] for r in mine])
+    print("\nequal-error time ratio ours/Cycles (< 1: we are faster)")
+    ratios = []
+    for r in theirs:
+        t = _time_to_reach(r["relmse"], times, errors)
+        ratios.append(t / r["seconds"])
+        print(f"  Cycles {r['spp']:5d} spp relMSE {r['relmse']:.4g}: Cycles {r['seconds']:.2f} s, ours {t:.2f} s, "
+              f"ratio {ratios[-1]:.3f}")
+    memory = measure_memory(512)
+    summary = {
+        "median_equal_error_ratio": float(np.median(ratios)),
+        "ratio_at_most_samples": ratios[-1],
+        "ours_paths_per_second": float(np.median([r["paths_per_second"] for r in mine])),
+        "cycles_paths_per_second": float(np.median([r["paths_per_second"] for r in theirs])),
+        "reference_agreement_relmse": agreement,
+        "reference_seconds": {"ours": t_ref_ours, "cycles": t_ref_cycles},
+        "peak_rss_mb_this_run": peak_mb,
+        "peak_rss_mb_512_cubed": memory["peak_rss_mb"],
+    }
+    (out / "bench_pt.json").write_text(json.dumps(summary, indent=2))
+    print(f"\nmedian equal-error ratio ours/Cycles: {summary['median_equal_error_ratio']:.3f}")
+    print(f"paths/s: ours {summary['ours_paths_per_second']:.0f}, Cycles {summary['cycles_paths_per_second']:.0f}")
+    print(f"reference agreement relMSE(ours, Cycles) at {args.reference_samples} spp: {agreement:.3g}")
+    print(f"peak memory: this run {peak_mb:.0f} MB; 512^3 grid load + render {memory['peak_rss_mb']:.0f} MB")
+    print(f"wrote {out / 'bench_pt.csv'} and {out / 'bench_pt.json'}")
+    sys.stdout.flush()
