@@ -131,10 +131,26 @@ def bench_pt(args: argparse.Namespace) -> None:
         ratios.append(t / r["seconds"])
         print(f"  Cycles {r['spp']:5d} spp relMSE {r['relmse']:.4g}: Cycles {r['seconds']:.2f} s, ours {t:.2f} s, "
               f"ratio {ratios[-1]:.3f}")
+    # Asymptotic ratio, start-up costs excluded: time per sample (slope of a line fit
+    # of seconds against spp) times error x samples (per-sample variance, from the two
+    # highest rungs, where the reference's own noise matters least).
+    def per_sample_cost(renderer_rows: list[dict]) -> tuple[float, float]:
+        spp = np.array([r["spp"] for r in renderer_rows], dtype=np.float64)
+        seconds = np.array([r["seconds"] for r in renderer_rows])
+        slope = float(np.polyfit(spp, seconds, 1)[0])
+        variance = float(np.mean([r["relmse"] * r["spp"] for r in renderer_rows[-2:]]))
+        return slope, variance
+
+    slope_ours, var_ours = per_sample_cost(mine)
+    slope_cycles, var_cycles = per_sample_cost(theirs)
+    asymptotic = (slope_ours * var_ours) / (slope_cycles * var_cycles)
+    print(f"  asymptotic (no start-up): ours {slope_ours * 1e3:.2f} ms/spp x relMSE*spp {var_ours:.3g}, "
+          f"Cycles {slope_cycles * 1e3:.2f} ms/spp x {var_cycles:.3g}: ratio {asymptotic:.3f}")
     memory = measure_memory(512)
     summary = {
         "median_equal_error_ratio": float(np.median(ratios)),
         "ratio_at_most_samples": ratios[-1],
+        "asymptotic_ratio_without_startup": asymptotic,
         "ours_paths_per_second": float(np.median([r["paths_per_second"] for r in mine])),
         "cycles_paths_per_second": float(np.median([r["paths_per_second"] for r in theirs])),
         "reference_agreement_relmse": agreement,
@@ -144,6 +160,7 @@ def bench_pt(args: argparse.Namespace) -> None:
     }
     (out / "bench_pt.json").write_text(json.dumps(summary, indent=2))
     print(f"\nmedian equal-error ratio ours/Cycles: {summary['median_equal_error_ratio']:.3f}")
+    print(f"asymptotic ratio without start-up costs: {asymptotic:.3f}")
     print(f"paths/s: ours {summary['ours_paths_per_second']:.0f}, Cycles {summary['cycles_paths_per_second']:.0f}")
     print(f"reference agreement relMSE(ours, Cycles) at {args.reference_samples} spp: {agreement:.3g}")
     print(f"peak memory: this run {peak_mb:.0f} MB; 512^3 grid load + render {memory['peak_rss_mb']:.0f} MB")
