@@ -1,5 +1,6 @@
 # Two commands do all set-up on a fresh machine:
-#   make demo   render the bundled sample cloud, writing out/demo.exr and out/demo.png
+#   make demo   render the bundled sample cloud headless through the Blender add-on,
+#               writing out/demo.exr and out/demo.png
 #   make test   run the test suite
 # Both create or reuse the virtual environment .venv (Python 3.11, pinned versions).
 
@@ -8,7 +9,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench-pt clean
+BL_EXT = $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
+
+.PHONY: venv demo test bench-pt extension clean
 
 venv: $(STAMP)
 
@@ -20,9 +23,20 @@ $(STAMP): requirements.txt backend/pyproject.toml
 	$(BIN)/python -m pip install --quiet --no-deps -e backend
 	touch $(STAMP)
 
+# The RPNN method is not in the backend yet (issue 4), so the demo path traces.
+DEMO_METHOD ?= path_trace
+DEMO_SAMPLES ?= 128
+
 demo: $(STAMP)
 	mkdir -p out
-	$(BIN)/rpnn render samples/scenes/cumulus.json -o out/demo.exr --preview out/demo.png
+	$(BIN)/python samples/make_demo_blend.py out/cumulus.blend
+	RPNN_BACKEND="$(CURDIR)/$(BIN)/rpnn" $(BIN)/python samples/render_rpnn.py --blend out/cumulus.blend \
+		--method $(DEMO_METHOD) --samples $(DEMO_SAMPLES) --output out/demo.exr --preview out/demo.png
+
+extension: $(STAMP)
+	mkdir -p out/extension
+	$(BIN)/python $(BL_EXT) validate .
+	$(BIN)/python $(BL_EXT) build --source-dir . --output-dir out/extension
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests

@@ -35,6 +35,7 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("-o", "--output", type=Path, required=True, help="output .exr path")
     render.add_argument("--preview", type=Path, help="also write an sRGB PNG preview here")
     render.add_argument("--method", choices=("path_trace", "rpnn"), help="override the scene's render.method")
+    render.add_argument("--model", type=Path, help="RPNN model file for --method rpnn (default: the shipped model)")
     render.add_argument("--samples", type=_positive_int, help="override samples per pixel")
     render.add_argument("--seed", type=int, help="override the random seed")
     render.add_argument("--max-bounces", type=int, help="override the maximum number of scattering bounces")

@@ -1,0 +1,118 @@
+"""Run the external backend (`rpnn`) as a separate process. No bpy here.
+
+The backend reports progress as JSON lines on stderr (`--progress lines`) and its
+errors as `rpnn: error: ...`; a reader thread collects both so Blender's UI thread
+only polls.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import threading
+from dataclasses import dataclass
+
+
+class BackendError(Exception):
+    """The backend could not be started or failed; the message is for the user."""
+
+
+def backend_command(preference: str) -> list[str]:
+    """The backend command: $RPNN_BACKEND if set, else the add-on preference."""
+    text = os.environ.get("RPNN_BACKEND") or preference or "rpnn"
+    command = shlex.split(text)
+    if not command:
+        raise BackendError("no backend command is set: set 'Backend' in the RPNN add-on preferences")
+    executable = shutil.which(command[0])
+    if executable is None:
+        raise BackendError(f"the RPNN backend '{command[0]}' was not found: install the backend (make venv) and set "
+                           "'Backend' in the add-on preferences (or RPNN_BACKEND) to its `rpnn` command, "
+                           "e.g. /path/to/repo/.venv/bin/rpnn")
+    return [executable, *command[1:]]
+
+
+def backend_version(command: list[str]) -> str:
+    try:
+        proc = subprocess.run([*command, "--version"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise BackendError(f"the RPNN backend '{command[0]}' could not be run: {exc}") from exc
+    if proc.returncode != 0 or not proc.stdout.startswith("rpnn "):
+        raise BackendError(f"'{' '.join(command)} --version' failed (exit {proc.returncode}): "
+                           f"{(proc.stderr or proc.stdout).strip()[-300:]}")
+    return proc.stdout.strip()
+
+
+@dataclass
+class Progress:
+    fraction: float = 0.0
+    stage: str = ""
+
+
+class BackendProcess:
+    """One running backend command."""
+
+    def __init__(self, command: list[str]) -> None:
+        self.command = command
+        self.progress = Progress()
+        self._log: list[str] = []
+        try:
+            self._proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                          stdin=subprocess.DEVNULL)
+        except OSError as exc:
+            raise BackendError(f"could not start the RPNN backend '{command[0]}': {exc}") from exc
+        self._stdout: list[str] = []
+        self._threads = [threading.Thread(target=self._read_stderr, daemon=True),
+                         threading.Thread(target=self._read_stdout, daemon=True)]
+        for thread in self._threads:
+            thread.start()
+
+    def _read_stderr(self) -> None:
+        for line in self._proc.stderr:
+            line = line.rstrip("\n")
+            if line.startswith("{"):
+                try:
+                    report = json.loads(line)
+                    self.progress = Progress(float(report["progress"]), str(report.get("stage", "")))
+                    continue
+                except (ValueError, KeyError):
+                    pass
+            self._log.append(line)
+
+    def _read_stdout(self) -> None:
+        for line in self._proc.stdout:
+            self._stdout.append(line.rstrip("\n"))
+
+    def poll(self) -> int | None:
+        return self._proc.poll()
+
+    def wait(self) -> int:
+        code = self._proc.wait()
+        for thread in self._threads:
+            thread.join(timeout=5)
+        return code
+
+    def cancel(self) -> None:
+        if self._proc.poll() is None:
+            self._proc.terminate()
+            try:
+                self._proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+
+    @property
+    def stdout(self) -> list[str]:
+        return list(self._stdout)
+
+    def error_message(self) -> str:
+        """The backend's own error message, or the tail of what it printed."""
+        errors = [i for i, line in enumerate(self._log) if line.startswith("rpnn: error:")]
+        if errors:
+            return "\n".join(self._log[errors[-1]:])[len("rpnn: error: "):].strip()
+        tail = "\n".join(self._log[-8:]).strip()
+        code = self._proc.returncode
+        how = f"was killed by signal {-code}" if code is not None and code < 0 else f"exited with status {code}"
+        return f"the backend {how}" + (f": {tail}" if tail else "")

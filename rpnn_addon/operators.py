@@ -1,0 +1,272 @@
+"""Operators: Render RPNN / Path Trace through the backend, Cycles reference, Compare.
+
+`bpy.ops.rpnn.render(method=..., samples=N, filepath=...)` runs synchronously when
+called from scripts or in background mode (`execute`); from the UI (`invoke`) the
+backend runs as a separate process while a modal timer shows its progress in the
+progress bar and status line, and Esc ends the process without touching any image.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import bpy
+
+from .backend import BackendError, BackendProcess
+from .compositor import load_image, restore_compositor, show_in_compositor, show_in_image_editors
+from .export import ExportError, export_scene
+from .preferences import configured_backend
+
+BACKEND_METHOD = {"RPNN": "rpnn", "PATH_TRACE": "path_trace"}
+
+
+def _work_folder(scene: bpy.types.Scene) -> Path:
+    base = bpy.path.abspath(scene.rpnn.output_dir) if scene.rpnn.output_dir else (
+        bpy.app.tempdir or tempfile.gettempdir())
+    folder = Path(base) / "rpnn" / bpy.path.clean_name(scene.name)
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def _check_writable(path: Path) -> None:
+    if not path.parent.is_dir():
+        raise BackendError(f"the output folder '{path.parent}' does not exist: create it or choose another file")
+    probe = path.parent / f".rpnn-write-test-{time.monotonic_ns()}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise BackendError(f"cannot write to '{path.parent}' ({exc.strerror}): choose a writable output file") from exc
+
+
+class _BackendRender:
+    """Shared set-up of a render: export, command line, and what to do with the result."""
+
+    def prepare(self, context: bpy.types.Context) -> list[str]:
+        scene = context.scene
+        settings = scene.rpnn
+        samples = self.samples if self.samples > 0 else settings.samples
+        folder = _work_folder(scene)
+        self.output = Path(bpy.path.abspath(self.filepath)) if self.filepath else (
+            folder / f"render_{self.method.lower()}.exr")
+        _check_writable(self.output)
+        result = export_scene(context, folder / "export", BACKEND_METHOD[self.method], samples, settings.seed,
+                              settings.max_bounces)
+        for warning in result.warnings:
+            self.report({"WARNING"}, warning)
+        command = [*configured_backend(context), "render", str(result.scene_path), "-o", str(self.output),
+                   "--method", BACKEND_METHOD[self.method], "--samples", str(samples), "--progress", "lines"]
+        if settings.model and self.method == "RPNN":
+            command += ["--model", bpy.path.abspath(settings.model)]
+        return command
+
+    def finish(self, context: bpy.types.Context) -> None:
+        image = load_image(self.output, f"RPNN {self.method.replace('_', ' ').title()}")
+        for note in show_in_compositor(context.scene, image):
+            self.report({"INFO"}, note)
+        show_in_image_editors(image)
+        context.scene.rpnn.last_render = str(self.output)
+        context.scene.rpnn.metrics_valid = False
+        self.report({"INFO"}, f"RPNN: rendered {self.output}")
+
+
+class RPNN_OT_render(_BackendRender, bpy.types.Operator):
+    """Render the scene's volumes with the RPNN backend (Esc cancels)"""
+
+    bl_idname = "rpnn.render"
+    bl_label = "Render RPNN"
+
+    method: bpy.props.EnumProperty(name="Method", items=[("RPNN", "RPNN", ""), ("PATH_TRACE", "Path Trace", "")],
+                                   default="RPNN")
+    samples: bpy.props.IntProperty(name="Samples", default=0, min=0,
+                                   description="Samples per pixel (0: the scene's RPNN setting)")
+    filepath: bpy.props.StringProperty(name="File Path", subtype="FILE_PATH",
+                                       description="Where the EXR goes (empty: the RPNN output folder)")
+
+    _process: BackendProcess | None = None
+    _timer = None
+
+    def execute(self, context):
+        try:
+            command = self.prepare(context)
+            process = BackendProcess(command)
+            printed = -1.0
+            while process.poll() is None:
+                time.sleep(0.1)
+                if process.progress.fraction >= printed + 0.1:
+                    printed = process.progress.fraction
+                    print(f"RPNN: {process.progress.stage} {100 * printed:.0f}%", flush=True)
+            if process.wait() != 0:
+                raise BackendError(process.error_message())
+            self.finish(context)
+        except (BackendError, ExportError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+    def invoke(self, context, event):
+        if bpy.app.background:
+            return self.execute(context)
+        try:
+            self._process = BackendProcess(self.prepare(context))
+        except (BackendError, ExportError) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        window_manager = context.window_manager
+        self._timer = window_manager.event_timer_add(0.2, window=context.window)
+        window_manager.progress_begin(0, 100)
+        window_manager.modal_handler_add(self)
+        context.workspace.status_text_set("RPNN: starting the backend... (Esc to cancel)")
+        return {"RUNNING_MODAL"}
+
+    def _end(self, context) -> None:
+        window_manager = context.window_manager
+        if self._timer is not None:
+            window_manager.event_timer_remove(self._timer)
+            self._timer = None
+        window_manager.progress_end()
+        context.workspace.status_text_set(None)
+
+    def modal(self, context, event):
+        process = self._process
+        if event.type == "ESC":
+            process.cancel()
+            self._end(context)
+            self.report({"WARNING"}, "RPNN: render cancelled")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        progress = process.progress
+        context.window_manager.progress_update(int(100 * progress.fraction))
+        context.workspace.status_text_set(f"RPNN {progress.stage}: {100 * progress.fraction:.0f}% (Esc to cancel)")
+        if process.poll() is None:
+            return {"RUNNING_MODAL"}
+        self._end(context)
+        if process.wait() != 0:
+            self.report({"ERROR"}, process.error_message())
+            return {"CANCELLED"}
+        self.finish(context)
+        return {"FINISHED"}
+
+
+@contextmanager
+def _temporarily(changes: list[tuple[object, str, object]]):
+    """Set attributes for the duration of the block and restore them after, both in
+    list order (a file format before its colour depth, whose valid values depend on it)."""
+    saved = [(owner, name, getattr(owner, name)) for owner, name, _ in changes]
+    try:
+        for owner, name, value in changes:
+            setattr(owner, name, value)
+        yield
+    finally:
+        for owner, name, value in saved:
+            setattr(owner, name, value)
+
+
+def cycles_reference_settings(scene: bpy.types.Scene, samples: int, bounces: int, path: Path) -> list:
+    """What makes a Cycles render a fair, linear reference (docs/cycles-reference.md)."""
+    render = scene.render
+    changes = [
+        (render, "engine", "CYCLES"), (render, "use_compositing", False), (render, "film_transparent", False),
+        (render, "filepath", str(path)),
+        (render.image_settings, "file_format", "OPEN_EXR"), (render.image_settings, "color_depth", "32"),
+        (render.image_settings, "color_mode", "RGBA"),
+        (scene.view_settings, "view_transform", "Standard"), (scene.view_settings, "look", "None"),
+        (scene.view_settings, "exposure", 0.0), (scene.view_settings, "gamma", 1.0),
+        (scene.cycles, "samples", samples), (scene.cycles, "use_denoising", False),
+        (scene.cycles, "use_adaptive_sampling", False), (scene.cycles, "sample_clamp_direct", 0.0),
+        (scene.cycles, "sample_clamp_indirect", 0.0), (scene.cycles, "volume_bounces", bounces),
+        (scene.cycles, "max_bounces", max(bounces, scene.cycles.max_bounces)),
+        (scene.cycles, "pixel_filter_type", "BOX"), (scene.cycles, "filter_width", 1.0),
+    ]
+    for obj in scene.objects:
+        if obj.type == "VOLUME":
+            changes += [(obj.data.render, "precision", "FULL"), (obj.data.render, "clipping", 0.0)]
+    return changes
+
+
+class RPNN_OT_render_cycles_reference(bpy.types.Operator):
+    """Render the same scene with Cycles as an independent reference (linear EXR, no denoising)"""
+
+    bl_idname = "rpnn.render_cycles_reference"
+    bl_label = "Render Cycles Reference"
+
+    samples: bpy.props.IntProperty(name="Samples", default=0, min=0,
+                                   description="Samples per pixel (0: the scene's Reference Samples)")
+    filepath: bpy.props.StringProperty(name="File Path", subtype="FILE_PATH")
+
+    def execute(self, context):
+        scene = context.scene
+        settings = scene.rpnn
+        path = Path(bpy.path.abspath(self.filepath)) if self.filepath else _work_folder(scene) / "cycles_reference.exr"
+        try:
+            _check_writable(path)
+        except BackendError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        samples = self.samples or settings.reference_samples
+        with _temporarily(cycles_reference_settings(scene, samples, settings.max_bounces, path)):
+            bpy.ops.render.render(write_still=True)
+        image = load_image(path, "RPNN Cycles Reference")
+        show_in_image_editors(image)
+        settings.last_reference = str(path)
+        settings.metrics_valid = False
+        self.report({"INFO"}, f"RPNN: Cycles reference written to {path}")
+        return {"FINISHED"}
+
+
+class RPNN_OT_compare(bpy.types.Operator):
+    """Compare the last RPNN render with the Cycles reference (relMSE, FLIP, mean ratio)"""
+
+    bl_idname = "rpnn.compare"
+    bl_label = "Compare"
+
+    def execute(self, context):
+        settings = context.scene.rpnn
+        test, reference = Path(settings.last_render), Path(settings.last_reference)
+        if not settings.last_render or not test.is_file():
+            self.report({"ERROR"}, "no RPNN render to compare: click Render RPNN first")
+            return {"CANCELLED"}
+        if not settings.last_reference or not reference.is_file():
+            self.report({"ERROR"}, "no Cycles reference to compare against: click Render Cycles Reference first")
+            return {"CANCELLED"}
+        diff = test.with_name(test.stem + "_difference.exr")
+        try:
+            command = [*configured_backend(context), "compare", str(test), str(reference), "--json",
+                       "--diff", str(diff)]
+            proc = subprocess.run(command, capture_output=True, text=True, timeout=600)
+        except (BackendError, OSError, subprocess.TimeoutExpired) as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        if proc.returncode != 0:
+            message = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"
+            self.report({"ERROR"}, message.removeprefix("rpnn: error: "))
+            return {"CANCELLED"}
+        metrics = json.loads(proc.stdout.strip().splitlines()[-1])
+        settings.relmse, settings.flip, settings.mean_ratio = metrics["relmse"], metrics["flip"], metrics["mean_ratio"]
+        settings.metrics_valid = True
+        show_in_image_editors(load_image(diff, "RPNN Difference"))
+        self.report({"INFO"}, f"relMSE {metrics['relmse']:.4g}, FLIP {metrics['flip']:.4f}, "
+                              f"mean ratio {metrics['mean_ratio']:.4f}")
+        return {"FINISHED"}
+
+
+class RPNN_OT_restore_compositor(bpy.types.Operator):
+    """Switch the compositor back to the node group used before RPNN's result was shown"""
+
+    bl_idname = "rpnn.restore_compositor"
+    bl_label = "Restore Compositor"
+
+    def execute(self, context):
+        if not restore_compositor(context.scene):
+            self.report({"INFO"}, "nothing to restore")
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+CLASSES = (RPNN_OT_render, RPNN_OT_render_cycles_reference, RPNN_OT_compare, RPNN_OT_restore_compositor)

@@ -1,0 +1,38 @@
+"""Per-scene settings and the last comparison's metrics."""
+
+import bpy
+
+METHODS = [("RPNN", "RPNN", "Radiance-predicting neural network (fast)"),
+           ("PATH_TRACE", "Path Trace", "The backend's reference volume path tracer")]
+
+
+class RPNNSceneSettings(bpy.types.PropertyGroup):
+    method: bpy.props.EnumProperty(name="Method", items=METHODS, default="RPNN")
+    samples: bpy.props.IntProperty(name="Samples", default=16, min=1, soft_max=4096,
+                                   description="Samples per pixel")
+    max_bounces: bpy.props.IntProperty(name="Max Bounces", default=256, min=0, soft_max=4096,
+                                       description="Scattering events per path (Cycles: Volume Bounces)")
+    seed: bpy.props.IntProperty(name="Seed", default=0, min=0)
+    model: bpy.props.StringProperty(name="Model", subtype="FILE_PATH",
+                                    description="RPNN model file (empty: the shipped model)")
+    output_dir: bpy.props.StringProperty(name="Output", subtype="DIR_PATH",
+                                         description="Folder for renders (empty: Blender's temporary folder)")
+    reference_samples: bpy.props.IntProperty(name="Reference Samples", default=256, min=1)
+    last_render: bpy.props.StringProperty(subtype="FILE_PATH", options={"SKIP_SAVE"})
+    last_reference: bpy.props.StringProperty(subtype="FILE_PATH", options={"SKIP_SAVE"})
+    metrics_valid: bpy.props.BoolProperty(default=False, options={"SKIP_SAVE"})
+    relmse: bpy.props.FloatProperty(name="relMSE", precision=5, options={"SKIP_SAVE"})
+    flip: bpy.props.FloatProperty(name="FLIP", precision=4, options={"SKIP_SAVE"})
+    mean_ratio: bpy.props.FloatProperty(name="Mean Ratio", precision=4, options={"SKIP_SAVE"})
+    previous_compositor: bpy.props.PointerProperty(type=bpy.types.NodeTree)
+
+
+CLASSES = (RPNNSceneSettings,)
+
+
+def register() -> None:
+    bpy.types.Scene.rpnn = bpy.props.PointerProperty(type=RPNNSceneSettings)
+
+
+def unregister() -> None:
+    del bpy.types.Scene.rpnn
