@@ -325,3 +325,82 @@ def test_vdb_sequence_exports_the_current_frame(tmp_path):
         report(vdb=result.data["volumes"][0]["vdb"])
     """, tmp_path)
     assert Path(result["vdb"]).name == "seq_0002.vdb"
+
+
+def test_volume_scatter_mie_with_absorption_exports_cycles_coefficients(tmp_path):
+    result = run_blender(EXPORT + f"""
+        scene = empty_scene()
+        material = bpy.data.materials.new("mie")
+        material.use_nodes = True
+        tree = material.node_tree
+        tree.nodes.clear()
+        out = tree.nodes.new("ShaderNodeOutputMaterial")
+        attribute = tree.nodes.new("ShaderNodeAttribute")
+        attribute.attribute_name = "density"
+        scale = tree.nodes.new("ShaderNodeMath")
+        scale.operation = "MULTIPLY"
+        scale.inputs[1].default_value = 5.0
+        tree.links.new(attribute.outputs["Fac"], scale.inputs[0])
+        scatter = tree.nodes.new("ShaderNodeVolumeScatter")
+        scatter.phase = "MIE"
+        scatter.inputs["Diameter"].default_value = 12.0
+        scatter.inputs["Color"].default_value = (0.9, 0.9, 0.9, 1)
+        absorb = tree.nodes.new("ShaderNodeVolumeAbsorption")
+        absorb.inputs["Color"].default_value = (0.9, 0.9, 0.9, 1)
+        add = tree.nodes.new("ShaderNodeAddShader")
+        tree.links.new(scale.outputs[0], scatter.inputs["Density"])
+        tree.links.new(scale.outputs[0], absorb.inputs["Density"])
+        tree.links.new(scatter.outputs[0], add.inputs[0])
+        tree.links.new(absorb.outputs[0], add.inputs[1])
+        tree.links.new(add.outputs[0], out.inputs["Volume"])
+        add_volume(scene, cloud_vdb({str(tmp_path / 'c.vdb')!r}), material)
+        add_camera(scene)
+        add_sun(scene)
+        result = export_scene(bpy.context, {str(tmp_path / 'export')!r}, "path_trace", 1, 0, 8)
+        report(volume=result.data["volumes"][0], warnings=result.warnings)
+    """, tmp_path)
+    volume = result["volume"]
+    # sigma_s = 0.9 x 5, sigma_a = (1 - 0.9) x 5: sigma_t = 5, albedo 0.9.
+    assert volume["density"] == pytest.approx(5.0)
+    np.testing.assert_allclose(volume["albedo"], [0.9] * 3, atol=1e-6)
+    assert volume["phase"] == {"type": "mie", "diameter_um": pytest.approx(12.0)}
+    assert result["warnings"] == []
+
+
+def test_compare_operator_shows_metrics_and_difference(tmp_path):
+    result = run_blender(RENDER + f"""
+        scene, volume = basic_scene({str(tmp_path)!r})
+        scene.rpnn.output_dir = {str(tmp_path)!r}
+        attempt(method="PATH_TRACE", samples=8)
+        bpy.ops.rpnn.render_cycles_reference(samples=8)
+        status = sorted(bpy.ops.rpnn.compare())
+        s = scene.rpnn
+        report(status=status, valid=s.metrics_valid, relmse=s.relmse, flip=s.flip, ratio=s.mean_ratio,
+               images=sorted(i.name for i in bpy.data.images), render=s.last_render)
+    """, tmp_path)
+    assert result["status"] == ["FINISHED"] and result["valid"]
+    assert 0.0 < result["relmse"] < 1.0 and 0.0 < result["flip"] < 0.5
+    assert 0.8 < result["ratio"] < 1.2
+    assert "RPNN Difference" in result["images"]
+    assert Path(result["render"]).with_name("render_path_trace_difference.exr").is_file()
+
+
+def test_headless_script_with_the_bpy_wheel(tmp_path):
+    blend = tmp_path / "scene.blend"
+    run_blender(EXPORT + f"""
+        scene, volume = basic_scene({str(tmp_path)!r})
+        bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})
+        report(saved=True)
+    """, tmp_path)
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "res"),
+           "RPNN_BACKEND": str(Path(sys.executable).with_name("rpnn"))}
+    out = tmp_path / "headless.exr"
+    proc = subprocess.run([sys.executable, str(REPO / "samples" / "render_rpnn.py"), "--blend", str(blend),
+                           "--method", "path_trace", "--samples", "2", "--output", str(out),
+                           "--preview", str(tmp_path / "headless.png")], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert read_exr(out).shape == (16, 24, 4) and (tmp_path / "headless.png").stat().st_size > 0
+    failing = subprocess.run([sys.executable, str(REPO / "samples" / "render_rpnn.py"), "--blend", str(blend),
+                              "--method", "rpnn", "--output", str(tmp_path / "rpnn.exr")],
+                             capture_output=True, text=True, env=env)
+    assert failing.returncode == 1 and "RPNN method is not available" in failing.stderr
