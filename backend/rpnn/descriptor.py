@@ -1,0 +1,112 @@
+"""The hierarchical stencil descriptor of Kallweit et al. 2017, batched in torch.
+
+For a shading point x seen along the unit ray direction `view` and lit from the unit
+direction `toward_light`:
+
+- Local frame (the convention of the public ports): z = toward_light,
+  x = normalize(z cross view), y = x cross z. When view is parallel to the light
+  (z cross view = 0) x is any unit vector perpendicular to z, chosen
+  deterministically from z alone (rpnn.frame.orthonormal_basis).
+- Level k = 0..K-1 holds 5 x 5 x 9 points x + s_k (i x + j y + m z), i, j in -2..2,
+  m in -2..6 (reaching further toward the light), with spacing s_k = s_0 2^k.
+- s_0 is `base_spacing_mfp` mean free paths at grid value 1 (default 0.5, as in the
+  paper's ports): the stencil measures optical, not metric, distance, so one network
+  serves clouds of any size and density scale. Values are raw grid values (density
+  relative to the volume's extinction multiplier).
+- Each level reads the mip level whose voxel size is closest to s_k (never finer
+  than the grid itself), trilinearly, zero outside the volume: coarse levels see
+  box-filtered density instead of aliasing.
+- gamma = acos(view . toward_light) in [0, pi]: 0 when looking straight toward the
+  light (forward scattering), pi when the light is behind the viewer.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .volume.grid import Medium, trilinear
+
+STENCIL_XY = tuple(range(-2, 3))
+STENCIL_Z = tuple(range(-2, 7))
+POINTS_PER_LEVEL = len(STENCIL_XY) ** 2 * len(STENCIL_Z)  # 225
+
+
+@dataclass(frozen=True)
+class DescriptorConfig:
+    levels: int = 10
+    base_spacing_mfp: float = 0.5
+
+
+@dataclass
+class Descriptor:
+    densities: torch.Tensor  # (N, levels, 225) float32
+    gamma: torch.Tensor  # (N,) float32, radians
+
+
+def stencil_offsets(device: torch.device | str = "cpu") -> torch.Tensor:
+    """(225, 3) integer offsets (i, j, m) in units of the level spacing, in the local frame."""
+    grid = [(i, j, m) for i in STENCIL_XY for j in STENCIL_XY for m in STENCIL_Z]
+    return torch.tensor(grid, dtype=torch.float64, device=device)
+
+
+def local_frame(view: torch.Tensor, toward_light: torch.Tensor) -> torch.Tensor:
+    """(N, 3, 3) rows x, y, z of the local frame for unit (N, 3) directions."""
+    z = toward_light / toward_light.norm(dim=-1, keepdim=True)
+    x = torch.cross(z, view, dim=-1)
+    length = x.norm(dim=-1, keepdim=True)
+    # Degenerate frame (view parallel to the light): Duff et al.'s basis of z.
+    sign = torch.where(z[:, 2] >= 0, 1.0, -1.0).to(z.dtype)
+    a = -1.0 / (sign + z[:, 2])
+    fallback = torch.stack([1.0 + sign * z[:, 0] ** 2 * a, sign * z[:, 0] * z[:, 1] * a, -sign * z[:, 0]], dim=-1)
+    x = torch.where(length > 1e-9, x / length.clamp_min(1e-30), fallback)
+    y = torch.cross(x, z, dim=-1)
+    return torch.stack([x, y, z], dim=1)
+
+
+def voxel_size(medium: Medium) -> float:
+    """Geometric-mean world size of one voxel."""
+    return abs(float(np.linalg.det(medium.index_to_world[:3, :3]))) ** (1.0 / 3.0)
+
+
+def mip_level_for_spacing(spacing: float, voxel: float, available: int) -> int:
+    if spacing <= voxel:
+        return 0
+    return min(available - 1, int(round(math.log2(spacing / voxel))))
+
+
+def stencil_points(points: torch.Tensor, view: torch.Tensor, toward_light: torch.Tensor, spacing: float) -> torch.Tensor:
+    """(N, 225, 3) world positions of one level's stencil points."""
+    frame = local_frame(view, toward_light)
+    offsets = stencil_offsets(points.device) * spacing
+    return points[:, None, :] + torch.einsum("pc,ncd->npd", offsets, frame)
+
+
+def compute_descriptor(medium: Medium, points: torch.Tensor, view: torch.Tensor, toward_light: torch.Tensor,
+                       config: DescriptorConfig = DescriptorConfig(), chunk: int = 4096) -> Descriptor:
+    """Descriptors for N world points (N, 3), unit ray directions and light directions
+    (N, 3), computed on the medium's device in chunks of `chunk` points."""
+    device = medium.values.device
+    points = torch.as_tensor(points, dtype=torch.float64, device=device)
+    view = torch.as_tensor(view, dtype=torch.float64, device=device)
+    toward_light = torch.as_tensor(toward_light, dtype=torch.float64, device=device).expand_as(points)
+    mfp = 1.0 / medium.extinction if medium.extinction > 0 else math.inf
+    base = config.base_spacing_mfp * mfp
+    voxel = voxel_size(medium)
+    available = max(1, int(math.ceil(math.log2(max(medium.values.shape)))) + 1)
+    levels = [mip_level_for_spacing(base * 2 ** k, voxel, available) for k in range(config.levels)]
+    pyramid = medium.mip_pyramid(max(levels) + 1)
+    world_to_array = torch.as_tensor(np.linalg.inv(medium.array_to_world), dtype=torch.float64, device=device)
+    out = torch.empty((points.shape[0], config.levels, POINTS_PER_LEVEL), dtype=torch.float32, device=device)
+    for start in range(0, points.shape[0], chunk):
+        sl = slice(start, start + chunk)
+        for k, mip in enumerate(levels):
+            world = stencil_points(points[sl], view[sl], toward_light[sl], base * 2 ** k)
+            q = world @ world_to_array[:3, :3].T + world_to_array[:3, 3]
+            q = (q + 0.5) / 2 ** mip - 0.5
+            out[sl, k] = trilinear(pyramid[mip], q).to(torch.float32)
+    cos_gamma = (view * toward_light).sum(dim=-1).clamp(-1.0, 1.0)
+    return Descriptor(out, torch.arccos(cos_gamma).to(torch.float32))
