@@ -23,6 +23,7 @@ from .export import ExportError, export_scene
 from .preferences import configured_backend
 
 BACKEND_METHOD = {"RPNN": "rpnn", "PATH_TRACE": "path_trace"}
+IMAGE_NAME = {"RPNN": "RPNN Render", "PATH_TRACE": "RPNN Path Trace"}
 
 
 def _work_folder(scene: bpy.types.Scene) -> Path:
@@ -66,7 +67,7 @@ class _BackendRender:
         return command
 
     def finish(self, context: bpy.types.Context) -> None:
-        image = load_image(self.output, f"RPNN {self.method.replace('_', ' ').title()}")
+        image = load_image(self.output, IMAGE_NAME[self.method])
         for note in show_in_compositor(context.scene, image):
             self.report({"INFO"}, note)
         show_in_image_editors(image)

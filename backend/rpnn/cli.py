@@ -50,6 +50,33 @@ def _parser() -> argparse.ArgumentParser:
     compare.add_argument("--diff", type=Path, help="write the signed difference image (EXR)")
     compare.add_argument("--json", action="store_true", help="print the metrics as JSON")
 
+    datagen = sub.add_parser("datagen", help="generate RPNN training data (descriptor, L_i) on procedural clouds",
+                             description="Write shards of (descriptor, L_i) pairs, one random cloud per shard, "
+                                         "into OUT. Resumable: existing shards are kept.")
+    datagen.add_argument("out", type=Path, help="folder for the shards")
+    datagen.add_argument("--split", choices=("train", "validation"), default="train",
+                         help="disjoint cloud seeds for training and validation")
+    datagen.add_argument("--shards", type=_positive_int, default=100)
+    datagen.add_argument("--points-per-shard", type=_positive_int, default=256)
+    datagen.add_argument("--paths-per-point", type=_positive_int, default=512)
+    datagen.add_argument("--resolution", type=_positive_int, default=64, help="training cloud grid size")
+    datagen.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
+
+    train = sub.add_parser("train", help="train an RPNN model on datagen shards",
+                           description="Train the progressive-feeding network with Adam on the log loss. "
+                                       "Resumable from OUT/checkpoint; writes OUT/model.safetensors + .json "
+                                       "and OUT/loss.png.")
+    train.add_argument("data", type=Path, help="training shards (rpnn datagen --split train)")
+    train.add_argument("validation", type=Path, help="validation shards (rpnn datagen --split validation)")
+    train.add_argument("out", type=Path, help="folder for checkpoints, the model and the loss curve")
+    train.add_argument("--levels", type=_positive_int, default=10)
+    train.add_argument("--width", type=_positive_int, default=200)
+    train.add_argument("--batch", type=_positive_int, default=1000)
+    train.add_argument("--learning-rate", type=float, default=1e-3)
+    train.add_argument("--epochs", type=_positive_int, default=20)
+    train.add_argument("--minutes", type=float, help="stop after this much training time (resumable)")
+    train.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
+
     bench = sub.add_parser("bench", help="benchmarks that print ratios against a baseline run side by side")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     pt = bench_sub.add_parser("pt", help="our path tracer vs Cycles at equal error",
@@ -63,6 +90,19 @@ def _parser() -> argparse.ArgumentParser:
     pt.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1)
     pt.add_argument("--resolution", type=_positive_int, help="override the image width (height keeps the aspect)")
     pt.add_argument("--out", type=Path, default=Path("bench-out"), help="folder for images and the CSV")
+    rp = bench_sub.add_parser("rpnn", help="RPNN accuracy vs model size vs time on validation clouds",
+                              description="Render validation clouds (never seen in training) with each model over "
+                                          "a ladder of samples and with our path tracer; error against a converged "
+                                          "path-traced reference; CSV, JSON and a PNG chart per scene.")
+    rp.add_argument("--models", type=Path, nargs="*", help="model files (default: samples/models/*.safetensors)")
+    rp.add_argument("--clouds", type=_positive_int, default=3)
+    rp.add_argument("--resolution", type=_positive_int, default=128)
+    rp.add_argument("--cloud-size-mfp", type=float, default=100.0, help="cloud extent in mean free paths")
+    rp.add_argument("--ladder", default="1,2,4,8", help="RPNN samples per pixel")
+    rp.add_argument("--pt-ladder", default="16,64,256", help="path tracer samples per pixel")
+    rp.add_argument("--reference-samples", type=_positive_int, default=2048)
+    rp.add_argument("--threads", type=_positive_int)
+    rp.add_argument("--out", type=Path, default=Path("bench-out/rpnn"))
     return parser
 
 
@@ -76,9 +116,18 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "compare":
             from .commands import compare_command
             compare_command(args)
+        elif args.command == "datagen":
+            from .commands import datagen_command
+            datagen_command(args)
+        elif args.command == "train":
+            from .train import train_command
+            train_command(args)
         elif args.command == "bench" and args.bench == "pt":
             from .bench.pt import bench_pt
             bench_pt(args)
+        elif args.command == "bench" and args.bench == "rpnn":
+            from .bench.rpnn import bench_rpnn
+            bench_rpnn(args)
     except RpnnError as exc:
         print(f"rpnn: error: {exc}", file=sys.stderr)
         return 2

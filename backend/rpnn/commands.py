@@ -34,21 +34,27 @@ def render_command(args: argparse.Namespace) -> None:
     max_bounces = settings.max_bounces if args.max_bounces is None else args.max_bounces
     if max_bounces < 0:
         raise RpnnError(f"--max-bounces is {max_bounces}", "use 0 (single scattering) or more")
-    if method == "rpnn":
-        raise RpnnError("the RPNN method is not available in this backend version yet",
-                        "render with --method path_trace")
     for path in (args.output, args.preview):
         if path is not None and not path.parent.is_dir():
             raise RpnnError(f"output folder '{path.parent}' does not exist", "create it or choose another path")
     set_threads(args.threads)
     started = time.perf_counter()
     scene = build_render_scene(scene_file)
-    with progress_reporter(args.progress, "path tracing", samples, "spp") as progress:
-        result = render_path_traced(scene, samples, seed, max_bounces, progress)
+    if method == "rpnn":
+        from .render_rpnn import load_for_scene, render_rpnn
+
+        model, warnings = load_for_scene(args.model, scene_file, scene)
+        for warning in warnings:
+            print(f"rpnn: warning: {warning}", file=sys.stderr, flush=True)
+        with progress_reporter(args.progress, "RPNN", samples, "spp") as progress:
+            result = render_rpnn(scene, model, samples, seed, progress)
+    else:
+        with progress_reporter(args.progress, "path tracing", samples, "spp") as progress:
+            result = render_path_traced(scene, samples, seed, max_bounces, progress)
     write_exr(args.output, result.rgba)
     if args.preview is not None:
         write_png(args.preview, to_srgb8(result.rgba[..., :3]))
-    print(json.dumps({"output": str(args.output), "samples": samples, "render_seconds": round(result.seconds, 3),
+    print(json.dumps({"output": str(args.output), "method": method, "samples": samples, "render_seconds": round(result.seconds, 3),
                       "total_seconds": round(time.perf_counter() - started, 3),
                       "paths_per_second": round(result.paths / max(result.seconds, 1e-9))}))
 
@@ -71,3 +77,17 @@ def compare_command(args: argparse.Namespace) -> None:
         for name, value in metrics.as_dict().items():
             print(f"{name:>10}: {value:.6g}")
     sys.stdout.flush()
+
+
+def datagen_command(args: argparse.Namespace) -> None:
+    from .datagen import DatagenConfig, generate
+
+    set_threads(args.threads)
+    config = DatagenConfig(points_per_shard=args.points_per_shard, paths_per_point=args.paths_per_point,
+                           resolution=args.resolution)
+    try:
+        with progress_reporter("bar", f"datagen {args.split}", args.shards, "shard") as progress:
+            written = generate(args.out, args.split, args.shards, config, progress)
+    except ValueError as exc:
+        raise RpnnError(str(exc), "choose an empty output folder for new settings") from exc
+    print(json.dumps({"out": str(args.out), "split": args.split, "shards": args.shards, "written": written}))

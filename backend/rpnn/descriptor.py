@@ -101,12 +101,17 @@ def compute_descriptor(medium: Medium, points: torch.Tensor, view: torch.Tensor,
     pyramid = medium.mip_pyramid(max(levels) + 1)
     world_to_array = torch.as_tensor(np.linalg.inv(medium.array_to_world), dtype=torch.float64, device=device)
     out = torch.empty((points.shape[0], config.levels, POINTS_PER_LEVEL), dtype=torch.float32, device=device)
+    offsets = stencil_offsets(device)
     for start in range(0, points.shape[0], chunk):
         sl = slice(start, start + chunk)
+        # Stencil offsets in array units of the fine grid, then per level a scaled copy
+        # around the point (float32: lookups need no more).
+        frame = local_frame(view[sl], toward_light[sl])
+        offsets_array = torch.einsum("pc,ncd,ed->npe", offsets, frame, world_to_array[:3, :3]).to(torch.float32)
+        center = (points[sl] @ world_to_array[:3, :3].T + world_to_array[:3, 3]).to(torch.float32)
         for k, mip in enumerate(levels):
-            world = stencil_points(points[sl], view[sl], toward_light[sl], base * 2 ** k)
-            q = world @ world_to_array[:3, :3].T + world_to_array[:3, 3]
+            q = center[:, None, :] + (base * 2 ** k) * offsets_array
             q = (q + 0.5) / 2 ** mip - 0.5
-            out[sl, k] = trilinear(pyramid[mip], q).to(torch.float32)
+            out[sl, k] = trilinear(pyramid[mip], q)
     cos_gamma = (view * toward_light).sum(dim=-1).clamp(-1.0, 1.0)
     return Descriptor(out, torch.arccos(cos_gamma).to(torch.float32))

@@ -131,6 +131,16 @@ def test_unwritable_output_folder(tmp_path, good, capsys):
     assert status == 2 and "does not exist" in capsys.readouterr().err
 
 
-def test_rpnn_method_not_yet_available(tmp_path, good, capsys):
+def test_rpnn_with_a_missing_model(tmp_path, good, capsys):
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(_with(good, ["render", "method"], "rpnn")))
+    output = tmp_path / "out.exr"
+    status = main(["render", str(path), "-o", str(output), "--model", str(tmp_path / "none.safetensors"),
+                   "--progress", "none"])
+    assert status == 2 and "does not exist" in capsys.readouterr().err and not output.exists()
+
+
+def test_rpnn_refuses_a_scene_outside_the_models_domain(tmp_path, good, capsys):
+    # The fixture's HG g = 0 and albedo 0.9 are outside the shipped model's training domain.
     err = _run(tmp_path, _with(good, ["render", "method"], "rpnn"), capsys)
-    assert "RPNN method is not available" in err
+    assert "trained for Henyey-Greenstein" in err and "--method path_trace" in err

@@ -212,13 +212,32 @@ def test_operator_renders_into_the_compositor(tmp_path):
     np.testing.assert_allclose(composited, rendered, atol=1e-6)
 
 
-def test_rpnn_method_fails_with_the_backends_message(tmp_path):
+def test_rpnn_method_renders_through_the_operator(tmp_path):
+    out = tmp_path / "rpnn.exr"
+    result = run_blender(RENDER + f"""
+        scene, volume = basic_scene({str(tmp_path)!r})
+        node = volume.active_material.node_tree.nodes["Principled Volume"]
+        node.inputs["Anisotropy"].default_value = 0.857  # the shipped model's phase function
+        node.inputs["Color"].default_value = (0.99, 0.99, 0.99, 1.0)
+        node.inputs["Density"].default_value = 30.0
+        scene.world = None
+        status, message = attempt(method="RPNN", samples=2, filepath={str(out)!r})
+        group = scene.compositing_node_group
+        report(status=status, message=message, image=group.nodes["Image"].image.name if group else None)
+    """, tmp_path)
+    assert result["status"] == ["FINISHED"], result["message"]
+    assert result["image"] == "RPNN Render"
+    image = read_exr(out)
+    assert np.isfinite(image).all() and image[..., 3].max() > 0.5 and image[..., :3].max() > 0.05
+
+
+def test_rpnn_method_outside_the_model_domain_fails_with_the_backends_message(tmp_path):
     result = run_blender(RENDER + f"""
         scene, volume = basic_scene({str(tmp_path)!r})
         report(result=attempt(method="RPNN", samples=1, filepath={str(tmp_path / 'x.exr')!r}))
     """, tmp_path)
     status, message = result["result"]
-    assert status == ["ERROR"] and "RPNN method is not available" in message
+    assert status == ["ERROR"] and "trained for Henyey-Greenstein" in message
     assert not (tmp_path / "x.exr").exists()
 
 
@@ -403,4 +422,4 @@ def test_headless_script_with_the_bpy_wheel(tmp_path):
     failing = subprocess.run([sys.executable, str(REPO / "samples" / "render_rpnn.py"), "--blend", str(blend),
                               "--method", "rpnn", "--output", str(tmp_path / "rpnn.exr")],
                              capture_output=True, text=True, env=env)
-    assert failing.returncode == 1 and "RPNN method is not available" in failing.stderr
+    assert failing.returncode == 1 and "trained for Henyey-Greenstein" in failing.stderr

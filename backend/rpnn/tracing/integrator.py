@@ -154,12 +154,14 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
 
 
 @njit(cache=True, parallel=True)
-def inscattered_samples(values, majorants, rows, suns, sky, points, directions, phases, counts,
+def inscattered_samples(values, majorants, rows, point_suns, sky, points, directions, phases, counts,
                         seed, first_sample, max_bounces, sums, sums_sq):
     """For point i, add `counts[i]` samples of L_i(points[i], directions[i]) (sample
     indices first_sample[i] onward) into sums[i] and their squares into sums_sq[i].
-    `phases[i]` is the phase parameter row at the point."""
+    `phases[i]` is the phase parameter row at the point and `point_suns[i]` (S, 7)
+    the suns lighting it (training data gives every point its own light)."""
     for i in prange(points.shape[0]):
+        suns = point_suns[i]
         x = points[i, 0]
         y = points[i, 1]
         z = points[i, 2]
@@ -175,3 +177,44 @@ def inscattered_samples(values, majorants, rows, suns, sky, points, directions, 
             sums_sq[i, 0] += r * r
             sums_sq[i, 1] += g * g
             sums_sq[i, 2] += b * b
+
+
+@njit(cache=True, parallel=True)
+def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit, position, direction, medium,
+                      direct, background):
+    """The RPNN renderer's Monte Carlo part for sample index `sample` of every pixel
+    (same random streams as `render_samples`): the first real collision along the
+    camera ray (hit, position, direction, medium index), the direct sun there
+    (phase x irradiance x ratio-tracked transmittance, before albedo), or the sky
+    radiance if the ray escapes."""
+    height, width = hit.shape
+    for pixel in prange(height * width):
+        py = pixel // width
+        px = pixel - py * width
+        state = seed_state(seed, STREAM_PIXELS * 0x100000000 + pixel, sample)
+        u, state = next_uniform(state)
+        v, state = next_uniform(state)
+        ox, oy, oz, dx, dy, dz = generate_ray(cam, px, py, u, v)
+        t, m, state = sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, math.inf, state)
+        if m < 0:
+            hit[py, px] = False
+            background[py, px, 0] = sky[0]
+            background[py, px, 1] = sky[1]
+            background[py, px, 2] = sky[2]
+            continue
+        hit[py, px] = True
+        x = ox + t * dx
+        y = oy + t * dy
+        z = oz + t * dz
+        position[py, px, 0] = x
+        position[py, px, 1] = y
+        position[py, px, 2] = z
+        direction[py, px, 0] = dx
+        direction[py, px, 1] = dy
+        direction[py, px, 2] = dz
+        medium[py, px] = m
+        phase = rows[m][PHASE_START:PHASE_START + PHASE_PARAMS]
+        r, g, b, state = _direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state)
+        direct[py, px, 0] = r
+        direct[py, px, 1] = g
+        direct[py, px, 2] = b

@@ -138,20 +138,18 @@ def trilinear(values: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
     """Batched trilinear lookup at array coordinates q (..., 3), zero outside the grid.
 
     The torch twin of the tracer's scalar lookup (tested to agree), for the
-    descriptor, which gathers many points at once on CPU or CUDA.
+    descriptor, which gathers many points at once on CPU or CUDA: grid_sample with
+    align_corners (voxel centres at integer q) and zero padding.
     """
-    n = torch.tensor(values.shape, device=q.device)
-    base = torch.floor(q)
-    frac = q - base
-    base = base.long()
-    out = torch.zeros(q.shape[:-1], dtype=values.dtype, device=q.device)
-    flat = values.reshape(-1)
-    for corner in range(8):
-        offset = torch.tensor([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1], device=q.device)
-        idx = base + offset
-        w = torch.prod(torch.where(offset.bool(), frac, 1.0 - frac), dim=-1).to(values.dtype)
-        inside = ((idx >= 0) & (idx < n)).all(dim=-1)
-        lin = (idx[..., 0] * n[1] + idx[..., 1]) * n[2] + idx[..., 2]
-        out += torch.where(inside, flat[lin.clamp(0, flat.numel() - 1)], 0.0) * w
-    return out
-
+    sizes = values.shape
+    if min(sizes) < 2:  # grid_sample cannot fall off to zero across a one-voxel axis
+        pad = [p for n in reversed(sizes) for p in ((1, 1) if n < 2 else (0, 0))]
+        values = torch.nn.functional.pad(values, pad)
+        q = q + torch.tensor([1.0 if n < 2 else 0.0 for n in sizes], dtype=q.dtype, device=q.device)
+        sizes = values.shape
+    scale = torch.tensor([2.0 / (n - 1) for n in sizes], dtype=q.dtype, device=q.device)
+    grid = (q * scale - 1.0).flip(-1)  # grid_sample wants (x -> last axis, ..., z -> first axis)
+    flat = grid.reshape(1, -1, 1, 1, 3).to(values.dtype)
+    out = torch.nn.functional.grid_sample(values[None, None], flat, mode="bilinear", padding_mode="zeros",
+                                          align_corners=True)
+    return out.reshape(q.shape[:-1])

@@ -64,3 +64,19 @@ def cumulus(shape: CloudShape, seed: int) -> np.ndarray:
     density[:, [0, -1], :] = 0.0
     density[:, :, [0, -1]] = 0.0
     return density.numpy().astype(np.float32)
+
+
+def random_cloud_shape(rng: np.random.Generator, resolution: int) -> CloudShape:
+    """Varied shapes for training: from a few fat blobs to many small ones, smooth to
+    ragged, compact to spread out."""
+    small = rng.uniform(0.1, 0.25)
+    return CloudShape(
+        resolution=resolution,
+        blobs=int(rng.integers(3, 25)),
+        spread=float(rng.uniform(0.1, 0.4)),
+        radius=(small, small + float(rng.uniform(0.1, 0.35))),
+        base_height=float(rng.uniform(-0.6, -0.2)),
+        noise_amplitude=float(rng.uniform(0.1, 0.5)),
+        noise_octaves=int(rng.integers(2, 6)),
+        edge_softness=float(rng.uniform(0.05, 0.3)),
+    )

@@ -1,0 +1,164 @@
+"""`rpnn bench rpnn`: accuracy against model size against time, on validation clouds.
+
+Validation scenes are procedural clouds from seeds disjoint from all training data
+(optical size fixed by --cloud-size-mfp), a camera from the side, a sun from a
+random upper direction, no sky (the RPNN does not model sky in-scattering). For each
+scene: a converged path-traced reference; every model at a ladder of samples per
+pixel; our path tracer at a ladder. Error is relMSE (eps 0.01) and mean HDR-FLIP
+against the reference. The speed-up is the path tracer's time to reach the RPNN's
+converged error (its error at the most samples; the path tracer's error is
+interpolated as relMSE proportional to 1/time from its own ladder) over the RPNN's time.
+Writes bench_rpnn.csv, bench_rpnn.json and one error-vs-time PNG per scene.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..commands import set_threads
+from ..compare import hdr_flip, relmse
+from ..datagen import SPLIT_SEEDS, DatagenConfig, _cloud
+from ..errors import RpnnError
+from ..image_io import to_srgb8, write_exr, write_png
+from ..model_io import load_model
+from ..render import render_path_traced
+from ..render_rpnn import SHIPPED_MODEL, check_domain, render_rpnn
+from ..scene.build import build_render_scene
+from ..scene.format import parse_scene
+from ..volume.vdb import write_float_grid
+
+RELMSE_TARGET = 0.01
+FLIP_TARGET = 0.05
+BENCH_SEED_OFFSET = 500_000  # beyond every validation shard seed as well
+
+
+def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float, samples: int) -> dict:
+    rng = np.random.default_rng(SPLIT_SEEDS["validation"] + BENCH_SEED_OFFSET + index)
+    config = DatagenConfig(resolution=64, cloud_size_mfp=(size_mfp, size_mfp))
+    medium = _cloud(config, rng)
+    vdb = folder / f"validation_{index}.vdb"
+    write_float_grid(vdb, "density", medium.values.numpy())
+    matrix = medium.index_to_world.tolist()
+    theta = rng.uniform(0.2, 1.2)  # sun elevation
+    phi = rng.uniform(0, 2 * math.pi)
+    toward_sun = [math.cos(theta) * math.cos(phi), math.cos(theta) * math.sin(phi), math.sin(theta)]
+    return {
+        "format": "rpnn-scene", "version": 1,
+        "volumes": [{"name": f"validation {index}", "vdb": str(vdb), "index_to_world": matrix,
+                     "object_to_world": matrix, "density": medium.extinction, "space": "world",
+                     "albedo": [0.99] * 3, "phase": {"type": "henyey_greenstein", "g": 0.857}}],
+        "suns": [{"direction": [-c for c in toward_sun], "irradiance": [3.0] * 3, "angle": 0.0}],
+        "sky": {"radiance": [0.0, 0.0, 0.0]},
+        "camera": {"projection": "perspective", "resolution": [resolution, resolution], "focal_length_mm": 40.0,
+                   "camera_to_world": [[1, 0, 0, 0], [0, 0, -1, -4.5], [0, 1, 0, 0], [0, 0, 0, 1]]},
+        "render": {"method": "path_trace", "samples": samples, "seed": 0, "max_bounces": 256},
+    }
+
+
+def _plot(rows: list[dict], scene: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    for label in sorted({r["label"] for r in rows if r["scene"] == scene}):
+        series = [r for r in rows if r["scene"] == scene and r["label"] == label]
+        ax.loglog([r["seconds"] for r in series], [r["relmse"] for r in series], marker="o", label=label)
+    ax.axhline(RELMSE_TARGET, color="gray", linestyle="--", label="target relMSE")
+    ax.set_xlabel("seconds")
+    ax.set_ylabel("relMSE vs converged reference")
+    ax.set_title(scene)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _pt_time_for(error: float, pt_rows: list[dict]) -> float:
+    """Time for the path tracer to reach `error`, from relMSE x time ~ constant (the
+    mean of its two highest rungs)."""
+    efficiency = np.mean([r["relmse"] * r["seconds"] for r in pt_rows[-2:]])
+    return float(efficiency / error)
+
+
+def bench_rpnn(args: argparse.Namespace) -> None:
+    set_threads(args.threads)
+    models = args.models or sorted(SHIPPED_MODEL.parent.glob("*.safetensors"))
+    if not models:
+        raise RpnnError("no models to benchmark", "pass --models, or train one (rpnn train)")
+    ladder = sorted({int(v) for v in args.ladder.split(",")})
+    pt_ladder = sorted({int(v) for v in args.pt_ladder.split(",")})
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    loaded = [(Path(m), load_model(m)) for m in models]
+    rows: list[dict] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for index in range(args.clouds):
+            data = validation_scene(index, Path(tmp), args.resolution, args.cloud_size_mfp, args.reference_samples)
+            scene_file = parse_scene(data)
+            scene = build_render_scene(scene_file)
+            name = f"validation_{index}"
+            reference = render_path_traced(scene, args.reference_samples, 10_000 + index, 256)
+            write_exr(out / f"{name}_reference.exr", reference.rgba)
+            write_png(out / f"{name}_reference.png", to_srgb8(reference.rgba[..., :3]))
+            print(f"{name}: reference {args.reference_samples} spp in {reference.seconds:.1f} s", flush=True)
+            for spp in pt_ladder:
+                result = render_path_traced(scene, spp, index, 256)
+                rows.append(dict(scene=name, label="path tracer", model="", weights=0, spp=spp,
+                                 seconds=result.seconds, relmse=relmse(result.rgba, reference.rgba),
+                                 flip=hdr_flip(result.rgba, reference.rgba)))
+            for path, model in loaded:
+                check_domain(model, scene_file, scene)
+                weights = sum(p.numel() for p in model.network.parameters())
+                label = f"RPNN {path.stem} ({weights / 1e3:.0f}k weights)"
+                render_rpnn(scene, model, 1, index)  # warm-up
+                for spp in ladder:
+                    result = render_rpnn(scene, model, spp, index)
+                    rows.append(dict(scene=name, label=label, model=path.name, weights=weights, spp=spp,
+                                     seconds=result.seconds, relmse=relmse(result.rgba, reference.rgba),
+                                     flip=hdr_flip(result.rgba, reference.rgba)))
+                    print(f"  {label} {spp:4d} spp {result.seconds:6.2f} s relMSE {rows[-1]['relmse']:.4g} "
+                          f"FLIP {rows[-1]['flip']:.4f}", flush=True)
+                write_png(out / f"{name}_{path.stem}.png", to_srgb8(result.rgba[..., :3]))
+            _plot(rows, name, out / f"{name}.png")
+    with open(out / "bench_rpnn.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    summary = {"relmse_target": RELMSE_TARGET, "flip_target": FLIP_TARGET, "models": []}
+    for path, model in loaded:
+        finals, speedups = [], []
+        for index in range(args.clouds):
+            name = f"validation_{index}"
+            final = [r for r in rows if r["scene"] == name and r["model"] == path.name][-1]
+            pt_rows = [r for r in rows if r["scene"] == name and r["label"] == "path tracer"]
+            finals.append(final)
+            speedups.append(_pt_time_for(final["relmse"], pt_rows) / final["seconds"])
+        entry = {"model": path.name, "weights": finals[0]["weights"], "spp": finals[0]["spp"],
+                 "mean_relmse": float(np.mean([f["relmse"] for f in finals])),
+                 "mean_flip": float(np.mean([f["flip"] for f in finals])),
+                 "mean_seconds": float(np.mean([f["seconds"] for f in finals])),
+                 "speedup_vs_path_tracer_at_equal_error": float(np.exp(np.mean(np.log(speedups))))}
+        entry["meets_targets"] = entry["mean_relmse"] <= RELMSE_TARGET and entry["mean_flip"] <= FLIP_TARGET
+        summary["models"].append(entry)
+    meeting = [m for m in summary["models"] if m["meets_targets"]]
+    choice = min(meeting, key=lambda m: m["weights"]) if meeting else min(summary["models"],
+                                                                           key=lambda m: m["mean_relmse"])
+    summary["default"] = choice["model"]
+    summary["default_reason"] = ("smallest model meeting the targets" if meeting
+                                 else "no model meets the targets: the most accurate one")
+    (out / "bench_rpnn.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print("\nmodel                      weights  relMSE    FLIP    seconds  speed-up vs PT at equal error")
+    for m in summary["models"]:
+        print(f"{m['model']:<26} {m['weights']:>7}  {m['mean_relmse']:.4g}  {m['mean_flip']:.4f}  "
+              f"{m['mean_seconds']:7.2f}  {m['speedup_vs_path_tracer_at_equal_error']:.2f}x")
+    print(f"default: {summary['default']} ({summary['default_reason']})")

@@ -1,0 +1,164 @@
+"""Training data: (descriptor, L_i) pairs on procedural clouds, sharded on disk.
+
+Each shard is one random cloud (shape from `random_cloud_shape`, optical size
+log-uniform in mean free paths) and `points_per_shard` samples drawn as in the paper:
+a random ray from outside the cloud's bounding sphere, a delta-tracked collision x
+along it (a free-flight point, so points follow where light actually interacts), a
+uniformly random light direction, and L_i(x, ray direction) for a unit-irradiance
+delta sun without sky, estimated by the path tracer's own L_i estimator.
+
+Shards are safetensors files written atomically; generation is resumable (existing
+shards are skipped) and deterministic per (split seed, shard index). Training and
+validation use disjoint cloud seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from .descriptor import DescriptorConfig, compute_descriptor
+from .lights import Sun, pack_suns
+from .phase import henyey_greenstein
+from .rng import seed_state
+from .scene.build import RenderScene
+from .tracing.inscatter import estimate_inscattered
+from .tracing.integrator import sample_collision
+from .volume.grid import Medium
+from .volume.procedural import cumulus, random_cloud_shape
+
+SPLIT_SEEDS = {"train": 0, "validation": 1_000_003}
+
+
+@dataclass(frozen=True)
+class DatagenConfig:
+    points_per_shard: int = 256
+    paths_per_point: int = 512  # fixed count; the shard records the achieved 95% half-width
+    resolution: int = 64
+    cloud_size_mfp: tuple[float, float] = (10.0, 200.0)  # cloud extent in mean free paths
+    albedo: float = 0.99
+    phase_g: float = 0.857
+    max_bounces: int = 256
+    levels: int = 10
+    base_spacing_mfp: float = 0.5
+
+
+def shard_path(folder: Path, index: int) -> Path:
+    return Path(folder) / f"shard_{index:05d}.safetensors"
+
+
+def _cloud(config: DatagenConfig, rng: np.random.Generator) -> Medium:
+    values = cumulus(random_cloud_shape(rng, config.resolution), seed=int(rng.integers(1 << 31)))
+    extent = 2.0  # the grid spans [-1, 1]^3 in world units
+    size_mfp = math.exp(rng.uniform(*np.log(config.cloud_size_mfp)))
+    h = extent / config.resolution
+    index_to_world = np.diag([h, h, h, 1.0])
+    index_to_world[:3, 3] = -1.0 + 0.5 * h
+    return Medium("training cloud", torch.from_numpy(values), np.zeros(3, dtype=np.int64), index_to_world,
+                  size_mfp / extent, np.full(3, config.albedo), henyey_greenstein(config.phase_g))
+
+
+def _sample_points(scene: RenderScene, count: int, rng: np.random.Generator, seed: int):
+    """Free-flight points along random rays entering the cloud's bounding sphere."""
+    values, majorants, rows, _, _ = scene.kernel_arguments()
+    lo, hi = scene.media[0].world_bounds()
+    center = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    points, directions = [], []
+    attempt = 0
+    while len(points) < count:
+        attempt += 1
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        u, v = np.linalg.svd(d[None, :])[2][1:]  # two unit vectors perpendicular to d
+        r = radius * math.sqrt(rng.uniform())
+        phi = rng.uniform(0, 2 * math.pi)
+        origin = center - 1.01 * radius * d + r * (math.cos(phi) * u + math.sin(phi) * v)
+        t, hit, _ = sample_collision(values, majorants, rows, *origin, *d, math.inf,
+                                     np.uint64(seed_state(seed, 7, attempt)))
+        if hit >= 0:
+            points.append(origin + t * d)
+            directions.append(d)
+        if attempt > 200 * count:
+            raise RuntimeError("training cloud is almost empty: no rays collide")
+    return np.array(points), np.array(directions)
+
+
+def _random_directions(rng: np.random.Generator, n: int) -> np.ndarray:
+    d = rng.normal(size=(n, 3))
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def generate_shard(config: DatagenConfig, split: str, index: int) -> dict[str, torch.Tensor]:
+    seed = SPLIT_SEEDS[split] + index
+    rng = np.random.default_rng(seed)
+    medium = _cloud(config, rng)
+    scene = RenderScene([medium], np.zeros((0, 7)), np.zeros(3), camera=None)
+    points, view = _sample_points(scene, config.points_per_shard, rng, seed)
+    toward_light = _random_directions(rng, len(points))
+    point_suns = np.stack([pack_suns([Sun(-l, np.ones(3), 0.0)]) for l in toward_light])
+    estimate = estimate_inscattered(scene, points, view, np.tile(medium.phase, (len(points), 1)),
+                                    config.max_bounces, seed=seed, relative_half_width=None,
+                                    max_samples=config.paths_per_point, point_suns=point_suns)
+    descriptor = compute_descriptor(medium, torch.from_numpy(points), torch.from_numpy(view),
+                                    torch.from_numpy(toward_light),
+                                    DescriptorConfig(config.levels, config.base_spacing_mfp))
+    return {
+        "densities": descriptor.densities.to(torch.float16),
+        "gamma": descriptor.gamma,
+        "target": torch.from_numpy(estimate.mean.mean(axis=1).astype(np.float32)),
+        "half_width": torch.from_numpy(estimate.half_width.mean(axis=1).astype(np.float32)),
+        "cloud_size_mfp": torch.full((len(points),), medium.extinction * 2.0),
+    }
+
+
+def write_config(folder: Path, config: DatagenConfig) -> None:
+    path = Path(folder) / "datagen.json"
+    data = asdict(config)
+    if path.exists():
+        existing = json.loads(path.read_text())
+        if existing != json.loads(json.dumps(data)):
+            raise ValueError(f"'{folder}' holds data made with other settings ({path}); use a new folder")
+        return
+    path.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def generate(folder: Path, split: str, shards: int, config: DatagenConfig,
+             progress: Callable[[int, int], None] | None = None) -> int:
+    """Make shards 0..shards-1 of `split` in `folder`, skipping those already there;
+    returns how many were written."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_config(folder, config)
+    written = 0
+    for index in range(shards):
+        path = shard_path(folder, index)
+        if not path.exists():
+            tensors = generate_shard(config, split, index)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp), metadata={"split": split})
+            os.replace(tmp, path)
+            written += 1
+        if progress is not None:
+            progress(index + 1, shards)
+    return written
+
+
+def load_shards(folder: Path, levels: int | None = None) -> dict[str, torch.Tensor]:
+    """All shards of a folder concatenated; `levels` keeps the finest levels only."""
+    paths = sorted(Path(folder).glob("shard_*.safetensors"))
+    if not paths:
+        raise FileNotFoundError(f"no training shards in '{folder}': run `rpnn datagen` first")
+    parts = [load_file(str(p)) for p in paths]
+    data = {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
+    if levels is not None:
+        data["densities"] = data["densities"][:, :levels]
+    return data

@@ -1,0 +1,123 @@
+"""The RPNN renderer (Kallweit et al. 2017, sec. 6).
+
+Per pixel sample: a delta-tracked collision x along the camera ray; there the
+radiance toward the camera is albedo x (direct sun + sum over suns of the network's
+L_i x that sun's irradiance): the direct part stays Monte Carlo (ratio-tracked shadow
+ray, shared with the path tracer), only the multiple scattering is predicted. L_i
+is linear in irradiance, so each sun gets its own descriptor (the stencil points
+toward that sun) and prediction at unit irradiance. A ray that escapes sees the sky.
+
+What a model supports is in its description (`domain`): albedo range, the HG g it
+was trained for, the optical cloud sizes seen in training. Outside that range the
+renderer refuses (phase, albedo) or warns (cloud size); sky light reaching the cloud
+and scattering inside it is not predicted, which the renderer reports when the sky
+is not black.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .descriptor import compute_descriptor
+from .errors import RpnnError
+from .model_io import ModelFile, load_model
+from .render import Progress, RenderResult
+from .scene.build import RenderScene
+from .scene.format import SceneFile
+from .tracing.integrator import camera_collisions
+
+SHIPPED_MODEL = Path(__file__).resolve().parents[2] / "samples" / "models" / "rpnn.safetensors"
+
+
+def resolve_model(path: Path | None) -> Path:
+    if path is not None:
+        return Path(path)
+    if not SHIPPED_MODEL.is_file():
+        raise RpnnError(f"the shipped RPNN model '{SHIPPED_MODEL}' is missing",
+                        "pass --model with a trained model (rpnn train writes OUT/model.safetensors)")
+    return SHIPPED_MODEL
+
+
+def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) -> list[str]:
+    """Refuse what the model cannot render; return warnings for what it renders less well."""
+    warnings = []
+    if len(scene.media) != 1:
+        raise RpnnError(f"the scene has {len(scene.media)} volumes; the RPNN renderer supports one",
+                        "join the volumes into one grid, or render with --method path_trace")
+    spec = scene_file.volumes[0]
+    domain = model.domain
+    phase = domain.get("phase", {})
+    if spec.phase.type != phase.get("type", "henyey_greenstein") or \
+            abs(spec.phase.g - phase.get("g", 0.0)) > phase.get("tolerance", 0.0):
+        raise RpnnError(f"volumes[0].phase: the model was trained for Henyey-Greenstein g = {phase.get('g')} "
+                        f"(+-{phase.get('tolerance')}), the scene has {spec.phase.type} g = {spec.phase.g}",
+                        "set the volume's anisotropy to the model's g, train a model for this phase function, "
+                        "or render with --method path_trace")
+    lo, hi = domain.get("albedo", [0.0, 1.0])
+    if np.any(spec.albedo < lo - 1e-9) or np.any(spec.albedo > hi + 1e-9):
+        raise RpnnError(f"volumes[0].albedo {spec.albedo.tolist()} is outside the model's range [{lo}, {hi}]",
+                        "use an albedo in that range, train a model for it, or render with --method path_trace")
+    medium = scene.media[0]
+    box_lo, box_hi = medium.world_bounds()
+    size_mfp = float(np.max(box_hi - box_lo)) * medium.extinction
+    size_lo, size_hi = domain.get("cloud_size_mfp", [0.0, math.inf])
+    if not size_lo <= size_mfp <= size_hi:
+        warnings.append(f"the cloud spans {size_mfp:.0f} mean free paths, outside the {size_lo:.0f}-{size_hi:.0f} "
+                        "seen in training: expect larger errors")
+    if np.max(scene.sky) > 0.0:
+        warnings.append("sky light scattered inside the cloud is not predicted by the RPNN (only the sun's); "
+                        "the sky is seen only where camera rays escape")
+    return warnings
+
+
+def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, progress: Progress | None = None,
+                chunk: int = 8192) -> RenderResult:
+    camera = scene.camera
+    h, w = camera.height, camera.width
+    medium = scene.media[0]
+    args = scene.kernel_arguments()
+    cam = camera.packed()
+    albedo = torch.from_numpy(medium.albedo.astype(np.float32))
+    accum = np.zeros((h, w, 4))
+    hit = np.zeros((h, w), dtype=np.bool_)
+    position = np.zeros((h, w, 3))
+    direction = np.zeros((h, w, 3))
+    medium_index = np.zeros((h, w), dtype=np.int64)
+    direct = np.zeros((h, w, 3))
+    background = np.zeros((h, w, 3))
+    started = time.perf_counter()
+    network = model.network
+    for s in range(samples):
+        hit[:] = False
+        background[:] = 0.0
+        camera_collisions(*args, cam, seed, s, hit, position, direction, medium_index, direct, background)
+        radiance = np.array(background)
+        points = torch.from_numpy(position[hit])
+        views = torch.from_numpy(direction[hit])
+        scattered = torch.from_numpy(direct[hit]).float()
+        for sun in scene.suns:
+            toward = torch.from_numpy(np.ascontiguousarray(sun[None, 0:3])).expand_as(points)
+            weight = torch.from_numpy(sun[3:6].astype(np.float32))
+            for start in range(0, len(points), chunk):
+                sl = slice(start, start + chunk)
+                descriptor = compute_descriptor(medium, points[sl], views[sl], toward[sl], model.descriptor)
+                with torch.no_grad():
+                    predicted = network.predict(descriptor)
+                scattered[sl] += predicted[:, None] * weight
+        radiance[hit] = (scattered * albedo).numpy()
+        accum[..., :3] += radiance
+        accum[..., 3] += hit
+        if progress is not None:
+            progress(s + 1, samples)
+    seconds = time.perf_counter() - started
+    return RenderResult((accum / samples).astype(np.float32), seconds, samples * w * h)
+
+
+def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene) -> tuple[ModelFile, list[str]]:
+    model = load_model(resolve_model(model_path), device=scene.media[0].values.device)
+    return model, check_domain(model, scene_file, scene)

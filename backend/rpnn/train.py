@@ -1,0 +1,176 @@
+"""`rpnn train`: Adam on the log loss over datagen shards; resumable; safetensors only.
+
+Checkpoints (OUT/checkpoint.safetensors: network and Adam tensors; OUT/checkpoint.json:
+epoch, history, settings) are written atomically after every epoch, so an interrupted
+run continues where it stopped. The final model is OUT/model.safetensors + .json
+(rpnn.model_io) with its training domain and validation error, plus OUT/loss.png.
+
+Targets are path-traced with a fixed number of paths, so they are noisy; the
+validation log loss is printed beside its noise floor (the loss a perfect predictor
+would get on these noisy targets, from each target's own variance).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from .commands import set_threads
+from .datagen import load_shards
+from .descriptor import DescriptorConfig
+from .errors import RpnnError
+from .model_io import ModelFile, save_model
+from .network import NetworkConfig, RadiancePredictor, log_loss
+
+
+def _atomic_save_tensors(tensors: dict, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp))
+    os.replace(tmp, path)
+
+
+def _atomic_write_json(data: dict, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict, list]:
+    state = optimizer.state_dict()
+    tensors = {f"adam.{index}.{name}": value if torch.is_tensor(value) else torch.tensor(value)
+               for index, entry in state["state"].items() for name, value in entry.items()}
+    return tensors, state["param_groups"]
+
+
+def _restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict, param_groups: list) -> None:
+    state: dict[int, dict] = {}
+    for key, value in tensors.items():
+        _, index, name = key.split(".", 2)
+        state.setdefault(int(index), {})[name] = value
+    optimizer.load_state_dict({"state": state, "param_groups": param_groups})
+
+
+def noise_floor(target: torch.Tensor, half_width: torch.Tensor) -> float:
+    """Expected log loss of the exact L_i against these noisy targets (delta method)."""
+    sigma = half_width / 1.959964
+    return float(torch.mean((sigma / (1.0 + target)) ** 2))
+
+
+def _evaluate(network: RadiancePredictor, data: dict, batch: int) -> float:
+    network.eval()
+    total = 0.0
+    with torch.no_grad():
+        for start in range(0, len(data["target"]), batch):
+            sl = slice(start, start + batch)
+            output = network(data["densities"][sl].float(), data["gamma"][sl])
+            total += float(log_loss(output, data["target"][sl])) * len(data["target"][sl])
+    network.train()
+    return total / len(data["target"])
+
+
+def plot_loss(history: list[dict], floor: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    epochs = [h["epoch"] for h in history]
+    ax.semilogy(epochs, [h["train_loss"] for h in history], label="training")
+    ax.semilogy(epochs, [h["validation_loss"] for h in history], label="validation")
+    ax.axhline(floor, color="gray", linestyle="--", label="validation noise floor")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("log loss")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def train_command(args: argparse.Namespace) -> None:
+    set_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        data = load_shards(args.data, args.levels)
+        validation = load_shards(args.validation, args.levels)
+        datagen = json.loads((Path(args.data) / "datagen.json").read_text())
+    except FileNotFoundError as exc:
+        raise RpnnError(str(exc), "generate data with `rpnn datagen` first") from exc
+    if data["densities"].shape[1] < args.levels:
+        raise RpnnError(f"the data has {data['densities'].shape[1]} descriptor levels, --levels is {args.levels}",
+                        "train with fewer levels or regenerate the data")
+    settings = {"levels": args.levels, "width": args.width, "batch": args.batch,
+                "learning_rate": args.learning_rate, "data": str(args.data), "validation": str(args.validation)}
+    torch.manual_seed(0)
+    network = RadiancePredictor(NetworkConfig(args.levels, args.width))
+    optimizer = torch.optim.Adam(network.parameters(), lr=args.learning_rate)
+    checkpoint = out / "checkpoint.json"
+    history: list[dict] = []
+    if checkpoint.exists():
+        saved = json.loads(checkpoint.read_text())
+        if saved["settings"] != settings:
+            raise RpnnError(f"'{out}' holds a checkpoint trained with other settings: {saved['settings']}",
+                            "resume with the same settings, or train into a new folder")
+        tensors = load_file(str(out / "checkpoint.safetensors"))
+        network.load_state_dict({k[len("net."):]: v for k, v in tensors.items() if k.startswith("net.")})
+        _restore_optimizer(optimizer, {k: v for k, v in tensors.items() if k.startswith("adam.")},
+                           saved["param_groups"])
+        history = saved["history"]
+        print(f"resuming after epoch {history[-1]['epoch'] if history else 0}", flush=True)
+    floor = noise_floor(validation["target"], validation["half_width"])
+    n = len(data["target"])
+    print(f"{n} training and {len(validation['target'])} validation samples; network {args.levels} levels x "
+          f"{args.width} wide, {sum(p.numel() for p in network.parameters())} weights; "
+          f"validation noise floor {floor:.4g}", flush=True)
+    started = time.perf_counter()
+    elapsed_before = history[-1]["seconds"] if history else 0.0
+    for epoch in range(len(history) + 1, args.epochs + 1):
+        order = torch.randperm(n, generator=torch.Generator().manual_seed(epoch))
+        running = 0.0
+        for start in range(0, n, args.batch):
+            batch = order[start:start + args.batch]
+            optimizer.zero_grad(set_to_none=True)
+            loss = log_loss(network(data["densities"][batch].float(), data["gamma"][batch]), data["target"][batch])
+            loss.backward()
+            optimizer.step()
+            running += float(loss.detach()) * len(batch)
+        seconds = elapsed_before + time.perf_counter() - started
+        record = {"epoch": epoch, "train_loss": running / n, "validation_loss": _evaluate(network, validation,
+                                                                                         4 * args.batch),
+                  "seconds": seconds}
+        history.append(record)
+        tensors = {f"net.{k}": v for k, v in network.state_dict().items()}
+        adam, groups = _optimizer_tensors(optimizer)
+        tensors.update(adam)
+        _atomic_save_tensors(tensors, out / "checkpoint.safetensors")
+        _atomic_write_json({"settings": settings, "history": history, "param_groups": groups}, checkpoint)
+        print(f"epoch {epoch:4d}  train {record['train_loss']:.5g}  validation {record['validation_loss']:.5g}  "
+              f"({seconds / 60:.1f} min)", flush=True)
+        if args.minutes is not None and (time.perf_counter() - started) / 60 >= args.minutes:
+            print(f"stopping after {args.minutes} minutes; run again to resume", flush=True)
+            break
+    best = history[-1]
+    domain = {"albedo": [datagen["albedo"] - 0.01, min(1.0, datagen["albedo"] + 0.01)],
+              "phase": {"type": "henyey_greenstein", "g": datagen["phase_g"], "tolerance": 0.02},
+              "cloud_size_mfp": datagen["cloud_size_mfp"], "max_bounces": datagen["max_bounces"],
+              "sky": "not learned: sky light reaches the cloud only through the camera ray"}
+    info = {"training_samples": n, "validation_samples": len(validation["target"]), "epochs": best["epoch"],
+            "training_seconds": best["seconds"], "validation_loss": best["validation_loss"],
+            "validation_noise_floor": floor, "settings": settings, "datagen": datagen,
+            "command": "rpnn " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("rpnn") else ""}
+    save_model(out / "model.safetensors",
+               ModelFile(network, DescriptorConfig(args.levels, datagen["base_spacing_mfp"]), domain, info))
+    plot_loss(history, floor, out / "loss.png")
+    print(json.dumps({"model": str(out / "model.safetensors"), "validation_loss": best["validation_loss"],
+                      "noise_floor": floor}), flush=True)

@@ -1,0 +1,85 @@
+"""The RPNN renderer: domain checks, and the composition of Monte Carlo and prediction."""
+
+import numpy as np
+import pytest
+import torch
+
+from rpnn.descriptor import DescriptorConfig
+from rpnn.errors import RpnnError
+from rpnn.model_io import ModelFile, load_model, save_model
+from rpnn.network import NetworkConfig, RadiancePredictor
+from rpnn.render import render_path_traced
+from rpnn.render_rpnn import SHIPPED_MODEL, check_domain, render_rpnn
+from rpnn.scene.build import build_render_scene
+from rpnn.scene.format import load_scene_file
+from rpnn.volume.procedural import CloudShape, cumulus
+from scenes import box_matrix, perspective_camera, scene_dict, write_grid, write_scene
+
+SUN = {"direction": [0.3, 0.6, -0.74], "irradiance": [3.0, 3.0, 3.0], "angle": 0.0}
+
+
+def _scene(tmp_path, **kwargs):
+    values = cumulus(CloudShape(resolution=32, noise_octaves=3), seed=5)
+    defaults = dict(density=40.0, albedo=(0.99,) * 3, phase={"type": "henyey_greenstein", "g": 0.857},
+                    suns=[SUN], camera=perspective_camera((0, -4.5, 0), (24, 18), focal_length_mm=80.0))
+    defaults.update(kwargs)
+    path = write_scene(tmp_path, scene_dict(str(write_grid(tmp_path, values)), box_matrix(2.0, 32), **defaults))
+    scene_file = load_scene_file(path)
+    return scene_file, build_render_scene(scene_file)
+
+
+def _constant_model(value: float) -> ModelFile:
+    """A network whose output is log(1 + value) for every descriptor."""
+    network = RadiancePredictor(NetworkConfig(levels=2, width=4))
+    with torch.no_grad():
+        for p in network.parameters():
+            p.zero_()
+        network.head[-1].bias.fill_(float(np.log1p(value)))
+    domain = {"albedo": [0.98, 1.0], "phase": {"type": "henyey_greenstein", "g": 0.857, "tolerance": 0.02},
+              "cloud_size_mfp": [10, 200]}
+    return ModelFile(network, DescriptorConfig(levels=2), domain)
+
+
+def test_zero_prediction_is_the_path_tracers_single_scattering(tmp_path):
+    # With L_i = 0 the RPNN image is albedo x direct sun at the first collision: the
+    # path tracer with max_bounces = 0 estimates exactly that.
+    scene_file, scene = _scene(tmp_path)
+    rpnn = render_rpnn(scene, _constant_model(0.0), 256, 1).rgba
+    single = render_path_traced(scene, 256, 2, 0).rgba
+    assert rpnn[..., 3].mean() > 0.2
+    assert rpnn[..., :3].mean() == pytest.approx(single[..., :3].mean(), rel=0.03)
+
+
+def test_prediction_adds_albedo_times_irradiance(tmp_path):
+    scene_file, scene = _scene(tmp_path)
+    zero = render_rpnn(scene, _constant_model(0.0), 8, 1).rgba
+    constant = render_rpnn(scene, _constant_model(0.1), 8, 1).rgba
+    hit = zero[..., 3]  # same seeds: same collisions, so the difference is exactly the prediction
+    np.testing.assert_allclose(constant[..., 0] - zero[..., 0], 0.99 * 3.0 * 0.1 * hit, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(phase={"type": "henyey_greenstein", "g": 0.5}), "trained for Henyey-Greenstein g = 0.857"),
+    (dict(phase={"type": "mie", "diameter_um": 10.0}), "trained for Henyey-Greenstein"),
+    (dict(albedo=(0.8, 0.8, 0.8)), "outside the model's range"),
+])
+def test_out_of_domain_scenes_are_refused(tmp_path, change, message):
+    scene_file, scene = _scene(tmp_path, **change)
+    with pytest.raises(RpnnError, match=message):
+        check_domain(_constant_model(0.0), scene_file, scene)
+
+
+def test_sky_and_cloud_size_outside_training_warn(tmp_path):
+    scene_file, scene = _scene(tmp_path, sky=(0.1, 0.1, 0.1), density=1000.0)
+    warnings = check_domain(_constant_model(0.0), scene_file, scene)
+    assert any("sky light" in w for w in warnings) and any("mean free paths" in w for w in warnings)
+
+
+def test_shipped_model_agrees_loosely_with_the_path_tracer(tmp_path):
+    scene_file, scene = _scene(tmp_path)
+    model = load_model(SHIPPED_MODEL)
+    assert check_domain(model, scene_file, scene) == []
+    rpnn = render_rpnn(scene, model, 16, 1).rgba
+    reference = render_path_traced(scene, 512, 2, 256).rgba
+    assert np.isfinite(rpnn).all()
+    assert rpnn[..., :3].mean() == pytest.approx(reference[..., :3].mean(), rel=0.25)
