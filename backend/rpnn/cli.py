@@ -94,7 +94,7 @@ def _parser() -> argparse.ArgumentParser:
                               description="Render validation clouds (never seen in training) with each model over "
                                           "a ladder of samples and with our path tracer; error against a converged "
                                           "path-traced reference; CSV, JSON and a PNG chart per scene.")
-    rp.add_argument("--models", type=Path, nargs="*", help="model files (default: samples/models/*.safetensors)")
+    rp.add_argument("--models", type=Path, nargs="*", help="model files (default: samples/models/rpnn-*.safetensors)")
     rp.add_argument("--clouds", type=_positive_int, default=3)
     rp.add_argument("--resolution", type=_positive_int, default=128)
     rp.add_argument("--cloud-size-mfp", type=float, default=100.0, help="cloud extent in mean free paths")

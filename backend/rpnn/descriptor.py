@@ -27,7 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from numba import njit, prange, typed
 
+from .frame import orthonormal_basis
+from .tracing.medium import density_at
 from .volume.grid import Medium, trilinear
 
 STENCIL_XY = tuple(range(-2, 3))
@@ -85,22 +88,78 @@ def stencil_points(points: torch.Tensor, view: torch.Tensor, toward_light: torch
     return points[:, None, :] + torch.einsum("pc,ncd->npd", offsets, frame)
 
 
+@njit(cache=True, parallel=True)
+def _descriptor_kernel(mips, level_mip, spacings, world_to_array, points, view, toward_light, out):
+    """CPU kernel: the same frame, stencil and lookups as the torch path in
+    compute_descriptor, with the tracer's own trilinear lookup and no temporaries."""
+    for n in prange(points.shape[0]):
+        zx, zy, zz = toward_light[n, 0], toward_light[n, 1], toward_light[n, 2]
+        inv = 1.0 / math.sqrt(zx * zx + zy * zy + zz * zz)
+        zx, zy, zz = zx * inv, zy * inv, zz * inv
+        vx, vy, vz = view[n, 0], view[n, 1], view[n, 2]
+        xx, xy, xz = zy * vz - zz * vy, zz * vx - zx * vz, zx * vy - zy * vx
+        length = math.sqrt(xx * xx + xy * xy + xz * xz)
+        if length > 1e-9:
+            xx, xy, xz = xx / length, xy / length, xz / length
+        else:
+            xx, xy, xz, _, _, _ = orthonormal_basis(zx, zy, zz)
+        yx, yy, yz = xy * zz - xz * zy, xz * zx - xx * zz, xx * zy - xy * zx
+        # Frame axes and the point in array coordinates of the fine grid.
+        ax = (world_to_array[0, 0] * xx + world_to_array[0, 1] * xy + world_to_array[0, 2] * xz,
+              world_to_array[1, 0] * xx + world_to_array[1, 1] * xy + world_to_array[1, 2] * xz,
+              world_to_array[2, 0] * xx + world_to_array[2, 1] * xy + world_to_array[2, 2] * xz)
+        ay = (world_to_array[0, 0] * yx + world_to_array[0, 1] * yy + world_to_array[0, 2] * yz,
+              world_to_array[1, 0] * yx + world_to_array[1, 1] * yy + world_to_array[1, 2] * yz,
+              world_to_array[2, 0] * yx + world_to_array[2, 1] * yy + world_to_array[2, 2] * yz)
+        az = (world_to_array[0, 0] * zx + world_to_array[0, 1] * zy + world_to_array[0, 2] * zz,
+              world_to_array[1, 0] * zx + world_to_array[1, 1] * zy + world_to_array[1, 2] * zz,
+              world_to_array[2, 0] * zx + world_to_array[2, 1] * zy + world_to_array[2, 2] * zz)
+        px, py, pz = points[n, 0], points[n, 1], points[n, 2]
+        cx = world_to_array[0, 0] * px + world_to_array[0, 1] * py + world_to_array[0, 2] * pz + world_to_array[0, 3]
+        cy = world_to_array[1, 0] * px + world_to_array[1, 1] * py + world_to_array[1, 2] * pz + world_to_array[1, 3]
+        cz = world_to_array[2, 0] * px + world_to_array[2, 1] * py + world_to_array[2, 2] * pz + world_to_array[2, 3]
+        for k in range(level_mip.shape[0]):
+            values = mips[level_mip[k]]
+            scale = 2.0 ** level_mip[k]
+            s = spacings[k]
+            p = 0
+            for i in range(-2, 3):
+                for j in range(-2, 3):
+                    for m in range(-2, 7):
+                        qx = cx + s * (i * ax[0] + j * ay[0] + m * az[0])
+                        qy = cy + s * (i * ax[1] + j * ay[1] + m * az[1])
+                        qz = cz + s * (i * ax[2] + j * ay[2] + m * az[2])
+                        out[n, k, p] = density_at(values, (qx + 0.5) / scale - 0.5, (qy + 0.5) / scale - 0.5,
+                                                  (qz + 0.5) / scale - 0.5)
+                        p += 1
+
+
 def compute_descriptor(medium: Medium, points: torch.Tensor, view: torch.Tensor, toward_light: torch.Tensor,
-                       config: DescriptorConfig = DescriptorConfig(), chunk: int = 4096) -> Descriptor:
+                       config: DescriptorConfig = DescriptorConfig(), chunk: int = 4096,
+                       use_torch: bool | None = None) -> Descriptor:
     """Descriptors for N world points (N, 3), unit ray directions and light directions
-    (N, 3), computed on the medium's device in chunks of `chunk` points."""
+    (N, 3), on the medium's device: the numba kernel on the CPU, torch grid_sample in
+    chunks of `chunk` points elsewhere (`use_torch` forces the torch path; both are
+    tested to agree)."""
     device = medium.values.device
     points = torch.as_tensor(points, dtype=torch.float64, device=device)
     view = torch.as_tensor(view, dtype=torch.float64, device=device)
-    toward_light = torch.as_tensor(toward_light, dtype=torch.float64, device=device).expand_as(points)
+    toward_light = torch.as_tensor(toward_light, dtype=torch.float64, device=device).expand_as(points).contiguous()
     mfp = 1.0 / medium.extinction if medium.extinction > 0 else math.inf
     base = config.base_spacing_mfp * mfp
+    spacings = [base * 2 ** k for k in range(config.levels)]
     voxel = voxel_size(medium)
     available = max(1, int(math.ceil(math.log2(max(medium.values.shape)))) + 1)
-    levels = [mip_level_for_spacing(base * 2 ** k, voxel, available) for k in range(config.levels)]
+    levels = [mip_level_for_spacing(s, voxel, available) for s in spacings]
     pyramid = medium.mip_pyramid(max(levels) + 1)
     world_to_array = torch.as_tensor(np.linalg.inv(medium.array_to_world), dtype=torch.float64, device=device)
     out = torch.empty((points.shape[0], config.levels, POINTS_PER_LEVEL), dtype=torch.float32, device=device)
+    gamma = torch.arccos((view * toward_light).sum(dim=-1).clamp(-1.0, 1.0)).to(torch.float32)
+    if not (device.type != "cpu" if use_torch is None else use_torch):
+        _descriptor_kernel(typed.List([level.numpy() for level in pyramid]), np.array(levels, dtype=np.int64),
+                           np.array(spacings), world_to_array.numpy(), points.numpy(), view.numpy(),
+                           toward_light.numpy(), out.numpy())
+        return Descriptor(out, gamma)
     offsets = stencil_offsets(device)
     for start in range(0, points.shape[0], chunk):
         sl = slice(start, start + chunk)
@@ -110,8 +169,7 @@ def compute_descriptor(medium: Medium, points: torch.Tensor, view: torch.Tensor,
         offsets_array = torch.einsum("pc,ncd,ed->npe", offsets, frame, world_to_array[:3, :3]).to(torch.float32)
         center = (points[sl] @ world_to_array[:3, :3].T + world_to_array[:3, 3]).to(torch.float32)
         for k, mip in enumerate(levels):
-            q = center[:, None, :] + (base * 2 ** k) * offsets_array
+            q = center[:, None, :] + spacings[k] * offsets_array
             q = (q + 0.5) / 2 ** mip - 0.5
             out[sl, k] = trilinear(pyramid[mip], q)
-    cos_gamma = (view * toward_light).sum(dim=-1).clamp(-1.0, 1.0)
-    return Descriptor(out, torch.arccos(cos_gamma).to(torch.float32))
+    return Descriptor(out, gamma)

@@ -47,6 +47,7 @@ def save_model(path: Path, model: ModelFile) -> None:
     weights_tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     state = {k: v.detach().cpu().contiguous() for k, v in model.network.state_dict().items()}
     save_file(state, str(weights_tmp))
+    os.chmod(weights_tmp, 0o644)  # safetensors creates its file owner-only; models are shared
     description = {
         "format": MODEL_FORMAT,
         "version": MODEL_VERSION,

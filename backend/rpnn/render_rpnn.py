@@ -31,7 +31,10 @@ from .scene.build import RenderScene
 from .scene.format import SceneFile
 from .tracing.integrator import camera_collisions
 
-SHIPPED_MODEL = Path(__file__).resolve().parents[2] / "samples" / "models" / "rpnn.safetensors"
+MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
+# The default: the smallest shipped model that meets the accuracy target in
+# `rpnn bench rpnn` (or, if none does, the most accurate); see samples/models/README.md.
+SHIPPED_MODEL = MODELS / "rpnn-w64.safetensors"
 
 
 def resolve_model(path: Path | None) -> Path:

@@ -97,6 +97,20 @@ def plot_loss(history: list[dict], floor: float, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _save_final(out: Path, network: RadiancePredictor, args: argparse.Namespace, datagen: dict, settings: dict,
+                record: dict, samples: int, validation_samples: int, floor: float) -> None:
+    domain = {"albedo": [datagen["albedo"] - 0.01, min(1.0, datagen["albedo"] + 0.01)],
+              "phase": {"type": "henyey_greenstein", "g": datagen["phase_g"], "tolerance": 0.02},
+              "cloud_size_mfp": datagen["cloud_size_mfp"], "max_bounces": datagen["max_bounces"],
+              "sky": "not learned: sky light reaches the cloud only through the camera ray"}
+    info = {"training_samples": samples, "validation_samples": validation_samples, "epoch": record["epoch"],
+            "training_seconds": record["seconds"], "validation_loss": record["validation_loss"],
+            "validation_noise_floor": floor, "settings": settings, "datagen": datagen,
+            "command": "rpnn " + " ".join(sys.argv[1:])}
+    save_model(out / "model.safetensors",
+               ModelFile(network, DescriptorConfig(args.levels, datagen["base_spacing_mfp"]), domain, info))
+
+
 def train_command(args: argparse.Namespace) -> None:
     set_threads(args.threads)
     out = Path(args.out)
@@ -155,22 +169,15 @@ def train_command(args: argparse.Namespace) -> None:
         tensors.update(adam)
         _atomic_save_tensors(tensors, out / "checkpoint.safetensors")
         _atomic_write_json({"settings": settings, "history": history, "param_groups": groups}, checkpoint)
+        best = min(history, key=lambda h: h["validation_loss"])
+        if best is record:  # keep the model of the best validation loss, not the last (overfitted) one
+            _save_final(out, network, args, datagen, settings, record, n, len(validation["target"]), floor)
         print(f"epoch {epoch:4d}  train {record['train_loss']:.5g}  validation {record['validation_loss']:.5g}  "
-              f"({seconds / 60:.1f} min)", flush=True)
+              f"({seconds / 60:.1f} min){'  *best' if best is record else ''}", flush=True)
         if args.minutes is not None and (time.perf_counter() - started) / 60 >= args.minutes:
             print(f"stopping after {args.minutes} minutes; run again to resume", flush=True)
             break
-    best = history[-1]
-    domain = {"albedo": [datagen["albedo"] - 0.01, min(1.0, datagen["albedo"] + 0.01)],
-              "phase": {"type": "henyey_greenstein", "g": datagen["phase_g"], "tolerance": 0.02},
-              "cloud_size_mfp": datagen["cloud_size_mfp"], "max_bounces": datagen["max_bounces"],
-              "sky": "not learned: sky light reaches the cloud only through the camera ray"}
-    info = {"training_samples": n, "validation_samples": len(validation["target"]), "epochs": best["epoch"],
-            "training_seconds": best["seconds"], "validation_loss": best["validation_loss"],
-            "validation_noise_floor": floor, "settings": settings, "datagen": datagen,
-            "command": "rpnn " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("rpnn") else ""}
-    save_model(out / "model.safetensors",
-               ModelFile(network, DescriptorConfig(args.levels, datagen["base_spacing_mfp"]), domain, info))
+    best = min(history, key=lambda h: h["validation_loss"])
     plot_loss(history, floor, out / "loss.png")
     print(json.dumps({"model": str(out / "model.safetensors"), "validation_loss": best["validation_loss"],
                       "noise_floor": floor}), flush=True)

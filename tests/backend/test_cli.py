@@ -14,7 +14,8 @@ from rpnn.image_io import read_exr, write_exr
 RPNN = Path(sys.executable).with_name("rpnn")
 
 
-@pytest.mark.parametrize("args", [[], ["render"], ["compare"], ["bench"], ["bench", "pt"]])
+@pytest.mark.parametrize("args", [[], ["render"], ["compare"], ["datagen"], ["train"], ["bench"], ["bench", "pt"],
+                                  ["bench", "rpnn"]])
 def test_help(args):
     out = subprocess.run([str(RPNN), *args, "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "usage: rpnn" in out.stdout

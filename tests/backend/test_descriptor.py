@@ -101,3 +101,18 @@ def test_points_outside_the_volume_read_zero():
     d = compute_descriptor(medium, _t([50.0, 0.0, 0.0]), _t([1.0, 0.0, 0.0]), _t([0.0, 0.0, 1.0]),
                            DescriptorConfig(levels=3))
     assert torch.all(d.densities == 0.0)
+
+
+
+def test_cpu_kernel_and_torch_path_agree():
+    rng = np.random.default_rng(7)
+    medium = _medium(rng.uniform(0, 1, (20, 24, 16)), voxel=0.1, extinction=4.0)
+    points = torch.from_numpy(rng.uniform(-1, 1, (40, 3)))
+    views = torch.nn.functional.normalize(torch.from_numpy(rng.normal(size=(40, 3))), dim=1)
+    lights = torch.nn.functional.normalize(torch.from_numpy(rng.normal(size=(40, 3))), dim=1)
+    views[:5] = lights[:5]  # the degenerate frame too
+    config = DescriptorConfig(levels=4)
+    kernel = compute_descriptor(medium, points, views, lights, config, use_torch=False)
+    batched = compute_descriptor(medium, points, views, lights, config, use_torch=True)
+    assert kernel.densities.abs().sum() > 100
+    np.testing.assert_allclose(kernel.densities.numpy(), batched.densities.numpy(), atol=2e-5)

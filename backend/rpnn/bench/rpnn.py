@@ -1,7 +1,7 @@
 """`rpnn bench rpnn`: accuracy against model size against time, on validation clouds.
 
-Validation scenes are procedural clouds from seeds disjoint from all training data
-(optical size fixed by --cloud-size-mfp), a camera from the side, a sun from a
+Validation scenes are procedural cumulus clouds from seeds disjoint from all training
+data (optical size fixed by --cloud-size-mfp), framed edge to edge by a camera from the side, a sun from a
 random upper direction, no sky (the RPNN does not model sky in-scattering). For each
 scene: a converged path-traced reference; every model at a ladder of samples per
 pixel; our path tracer at a ladder. Error is relMSE (eps 0.01) and mean HDR-FLIP
@@ -24,14 +24,15 @@ import numpy as np
 
 from ..commands import set_threads
 from ..compare import hdr_flip, relmse
-from ..datagen import SPLIT_SEEDS, DatagenConfig, _cloud
+from ..datagen import SPLIT_SEEDS
 from ..errors import RpnnError
 from ..image_io import to_srgb8, write_exr, write_png
 from ..model_io import load_model
 from ..render import render_path_traced
-from ..render_rpnn import SHIPPED_MODEL, check_domain, render_rpnn
+from ..render_rpnn import MODELS, check_domain, render_rpnn
 from ..scene.build import build_render_scene
 from ..scene.format import parse_scene
+from ..volume.procedural import CloudShape, cumulus
 from ..volume.vdb import write_float_grid
 
 RELMSE_TARGET = 0.01
@@ -41,23 +42,27 @@ BENCH_SEED_OFFSET = 500_000  # beyond every validation shard seed as well
 
 def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float, samples: int) -> dict:
     rng = np.random.default_rng(SPLIT_SEEDS["validation"] + BENCH_SEED_OFFSET + index)
-    config = DatagenConfig(resolution=64, cloud_size_mfp=(size_mfp, size_mfp))
-    medium = _cloud(config, rng)
+    # Cumulus-like clouds that fill the frame (training shapes vary far more).
+    shape = CloudShape(resolution=64, blobs=int(rng.integers(10, 20)), noise_octaves=4)
+    values = cumulus(shape, seed=int(rng.integers(1 << 31)))
     vdb = folder / f"validation_{index}.vdb"
-    write_float_grid(vdb, "density", medium.values.numpy())
-    matrix = medium.index_to_world.tolist()
+    write_float_grid(vdb, "density", values)
+    h = 2.0 / shape.resolution
+    matrix = (np.diag([h, h, h, 1.0]) + np.array([[0, 0, 0, -1 + 0.5 * h]] * 3 + [[0, 0, 0, 0]])).tolist()
+    extinction = size_mfp / 2.0
     theta = rng.uniform(0.2, 1.2)  # sun elevation
     phi = rng.uniform(0, 2 * math.pi)
     toward_sun = [math.cos(theta) * math.cos(phi), math.cos(theta) * math.sin(phi), math.sin(theta)]
     return {
         "format": "rpnn-scene", "version": 1,
         "volumes": [{"name": f"validation {index}", "vdb": str(vdb), "index_to_world": matrix,
-                     "object_to_world": matrix, "density": medium.extinction, "space": "world",
+                     "object_to_world": matrix, "density": extinction, "space": "world",
                      "albedo": [0.99] * 3, "phase": {"type": "henyey_greenstein", "g": 0.857}}],
         "suns": [{"direction": [-c for c in toward_sun], "irradiance": [3.0] * 3, "angle": 0.0}],
         "sky": {"radiance": [0.0, 0.0, 0.0]},
-        "camera": {"projection": "perspective", "resolution": [resolution, resolution], "focal_length_mm": 40.0,
-                   "camera_to_world": [[1, 0, 0, 0], [0, 0, -1, -4.5], [0, 1, 0, 0], [0, 0, 0, 1]]},
+        # The grid spans [-1, 1]^3: a 50 mm lens 3 units away frames it edge to edge.
+        "camera": {"projection": "perspective", "resolution": [resolution, resolution], "focal_length_mm": 50.0,
+                   "camera_to_world": [[1, 0, 0, 0], [0, 0, -1, -3.0], [0, 1, 0, 0], [0, 0, 0, 1]]},
         "render": {"method": "path_trace", "samples": samples, "seed": 0, "max_bounces": 256},
     }
 
@@ -92,7 +97,7 @@ def _pt_time_for(error: float, pt_rows: list[dict]) -> float:
 
 def bench_rpnn(args: argparse.Namespace) -> None:
     set_threads(args.threads)
-    models = args.models or sorted(SHIPPED_MODEL.parent.glob("*.safetensors"))
+    models = args.models or sorted(MODELS.glob("rpnn-*.safetensors"))
     if not models:
         raise RpnnError("no models to benchmark", "pass --models, or train one (rpnn train)")
     ladder = sorted({int(v) for v in args.ladder.split(",")})
@@ -100,6 +105,9 @@ def bench_rpnn(args: argparse.Namespace) -> None:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     loaded = [(Path(m), load_model(m)) for m in models]
+    names = [p.stem if p.stem != "model" else p.parent.name for p, _ in loaded]
+    if len(set(names)) != len(names):
+        raise RpnnError(f"model names are not unique: {names}", "give each model file its own name")
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         for index in range(args.clouds):
@@ -116,34 +124,34 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                 rows.append(dict(scene=name, label="path tracer", model="", weights=0, spp=spp,
                                  seconds=result.seconds, relmse=relmse(result.rgba, reference.rgba),
                                  flip=hdr_flip(result.rgba, reference.rgba)))
-            for path, model in loaded:
+            for (path, model), model_name in zip(loaded, names):
                 check_domain(model, scene_file, scene)
                 weights = sum(p.numel() for p in model.network.parameters())
-                label = f"RPNN {path.stem} ({weights / 1e3:.0f}k weights)"
+                label = f"RPNN {model_name} ({weights / 1e3:.0f}k weights)"
                 render_rpnn(scene, model, 1, index)  # warm-up
                 for spp in ladder:
                     result = render_rpnn(scene, model, spp, index)
-                    rows.append(dict(scene=name, label=label, model=path.name, weights=weights, spp=spp,
+                    rows.append(dict(scene=name, label=label, model=model_name, weights=weights, spp=spp,
                                      seconds=result.seconds, relmse=relmse(result.rgba, reference.rgba),
                                      flip=hdr_flip(result.rgba, reference.rgba)))
                     print(f"  {label} {spp:4d} spp {result.seconds:6.2f} s relMSE {rows[-1]['relmse']:.4g} "
                           f"FLIP {rows[-1]['flip']:.4f}", flush=True)
-                write_png(out / f"{name}_{path.stem}.png", to_srgb8(result.rgba[..., :3]))
+                write_png(out / f"{name}_{model_name}.png", to_srgb8(result.rgba[..., :3]))
             _plot(rows, name, out / f"{name}.png")
     with open(out / "bench_rpnn.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
     summary = {"relmse_target": RELMSE_TARGET, "flip_target": FLIP_TARGET, "models": []}
-    for path, model in loaded:
+    for model_name in names:
         finals, speedups = [], []
         for index in range(args.clouds):
             name = f"validation_{index}"
-            final = [r for r in rows if r["scene"] == name and r["model"] == path.name][-1]
+            final = [r for r in rows if r["scene"] == name and r["model"] == model_name][-1]
             pt_rows = [r for r in rows if r["scene"] == name and r["label"] == "path tracer"]
             finals.append(final)
             speedups.append(_pt_time_for(final["relmse"], pt_rows) / final["seconds"])
-        entry = {"model": path.name, "weights": finals[0]["weights"], "spp": finals[0]["spp"],
+        entry = {"model": model_name, "weights": finals[0]["weights"], "spp": finals[0]["spp"],
                  "mean_relmse": float(np.mean([f["relmse"] for f in finals])),
                  "mean_flip": float(np.mean([f["flip"] for f in finals])),
                  "mean_seconds": float(np.mean([f["seconds"] for f in finals])),
