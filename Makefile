@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 
 BL_EXT = $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
 
-.PHONY: venv demo test bench-pt extension clean
+.PHONY: venv demo test bench-pt bench-rpnn extension clean
 
 venv: $(STAMP)
 
@@ -23,9 +23,9 @@ $(STAMP): requirements.txt backend/pyproject.toml
 	$(BIN)/python -m pip install --quiet --no-deps -e backend
 	touch $(STAMP)
 
-# The RPNN method is not in the backend yet (issue 4), so the demo path traces.
-DEMO_METHOD ?= path_trace
-DEMO_SAMPLES ?= 128
+# `make demo DEMO_METHOD=path_trace DEMO_SAMPLES=256` renders the reference instead.
+DEMO_METHOD ?= rpnn
+DEMO_SAMPLES ?= 16
 
 demo: $(STAMP)
 	mkdir -p out
@@ -43,6 +43,9 @@ test: $(STAMP)
 
 bench-pt: $(STAMP)
 	$(BIN)/rpnn bench pt --out out/bench-pt
+
+bench-rpnn: $(STAMP)
+	$(BIN)/rpnn bench rpnn --out out/bench-rpnn
 
 clean:
 	rm -rf $(VENV) out

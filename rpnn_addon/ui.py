@@ -29,24 +29,23 @@ def draw_rpnn_panel(layout: bpy.types.UILayout, context: bpy.types.Context) -> N
         layout.operator("rpnn.restore_compositor", icon="LOOP_BACK")
 
 
-class RPNN_PT_render(bpy.types.Panel):
+class _RPNNPanel:
     bl_label = "RPNN Clouds"
+
+    def draw(self, context):
+        draw_rpnn_panel(self.layout, context)
+
+
+class RPNN_PT_render(_RPNNPanel, bpy.types.Panel):
     bl_space_type = "PROPERTIES"
     bl_region_type = "WINDOW"
     bl_context = "render"
 
-    def draw(self, context):
-        draw_rpnn_panel(self.layout, context)
 
-
-class RPNN_PT_viewport(bpy.types.Panel):
-    bl_label = "RPNN Clouds"
+class RPNN_PT_viewport(_RPNNPanel, bpy.types.Panel):
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "RPNN"
-
-    def draw(self, context):
-        draw_rpnn_panel(self.layout, context)
 
 
 CLASSES = (RPNN_PT_render, RPNN_PT_viewport)

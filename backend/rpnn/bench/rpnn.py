@@ -144,15 +144,20 @@ def bench_rpnn(args: argparse.Namespace) -> None:
         writer.writerows(rows)
     summary = {"relmse_target": RELMSE_TARGET, "flip_target": FLIP_TARGET, "models": []}
     for model_name in names:
-        finals, speedups = [], []
+        finals, speedups, denoised = [], [], []
         for index in range(args.clouds):
             name = f"validation_{index}"
             final = [r for r in rows if r["scene"] == name and r["model"] == model_name][-1]
             pt_rows = [r for r in rows if r["scene"] == name and r["label"] == "path tracer"]
             finals.append(final)
             speedups.append(_pt_time_for(final["relmse"], pt_rows) / final["seconds"])
+            # The reference is itself noisy: relMSE x spp of the path tracer over the
+            # reference's samples is its expected contribution to every measured error.
+            reference_noise = np.mean([r["relmse"] * r["spp"] for r in pt_rows]) / args.reference_samples
+            denoised.append(max(final["relmse"] - reference_noise, 0.0))
         entry = {"model": model_name, "weights": finals[0]["weights"], "spp": finals[0]["spp"],
                  "mean_relmse": float(np.mean([f["relmse"] for f in finals])),
+                 "mean_relmse_without_reference_noise": float(np.mean(denoised)),
                  "mean_flip": float(np.mean([f["flip"] for f in finals])),
                  "mean_seconds": float(np.mean([f["seconds"] for f in finals])),
                  "speedup_vs_path_tracer_at_equal_error": float(np.exp(np.mean(np.log(speedups))))}
@@ -165,8 +170,8 @@ def bench_rpnn(args: argparse.Namespace) -> None:
     summary["default_reason"] = ("smallest model meeting the targets" if meeting
                                  else "no model meets the targets: the most accurate one")
     (out / "bench_rpnn.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print("\nmodel                      weights  relMSE    FLIP    seconds  speed-up vs PT at equal error")
+    print("\nmodel   weights   relMSE  (- ref. noise)   FLIP   seconds  speed-up vs PT at equal error")
     for m in summary["models"]:
-        print(f"{m['model']:<26} {m['weights']:>7}  {m['mean_relmse']:.4g}  {m['mean_flip']:.4f}  "
-              f"{m['mean_seconds']:7.2f}  {m['speedup_vs_path_tracer_at_equal_error']:.2f}x")
+        print(f"{m['model']:<7} {m['weights']:>7}  {m['mean_relmse']:.4g}  ({m['mean_relmse_without_reference_noise']:.4g})"
+              f"  {m['mean_flip']:.4f}  {m['mean_seconds']:7.2f}  {m['speedup_vs_path_tracer_at_equal_error']:.2f}x")
     print(f"default: {summary['default']} ({summary['default_reason']})")
