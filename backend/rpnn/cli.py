@@ -58,7 +58,10 @@ def _parser() -> argparse.ArgumentParser:
                          help="disjoint cloud seeds for training and validation")
     datagen.add_argument("--shards", type=_positive_int, default=100)
     datagen.add_argument("--points-per-shard", type=_positive_int, default=256)
-    datagen.add_argument("--paths-per-point", type=_positive_int, default=512)
+    datagen.add_argument("--paths-per-point", type=_positive_int, default=512,
+                         help="paths per L_i target (the cap with --relative-ci)")
+    datagen.add_argument("--relative-ci", type=float,
+                         help="target relative 95%% half-width per point, e.g. 0.02 (default: fixed path count)")
     datagen.add_argument("--resolution", type=_positive_int, default=64, help="training cloud grid size")
     datagen.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
 

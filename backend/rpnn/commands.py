@@ -43,7 +43,9 @@ def render_command(args: argparse.Namespace) -> None:
     if method == "rpnn":
         from .render_rpnn import load_for_scene, render_rpnn
 
-        model, warnings = load_for_scene(args.model, scene_file, scene)
+        model, model_path, warnings = load_for_scene(args.model, scene_file, scene)
+        print(f"rpnn: model {model_path.name} ({model.descriptor.levels} levels, "
+              f"width {model.network.config.width})", file=sys.stderr, flush=True)
         for warning in warnings:
             print(f"rpnn: warning: {warning}", file=sys.stderr, flush=True)
         with progress_reporter(args.progress, "RPNN", samples, "spp") as progress:
@@ -84,7 +86,7 @@ def datagen_command(args: argparse.Namespace) -> None:
 
     set_threads(args.threads)
     config = DatagenConfig(points_per_shard=args.points_per_shard, paths_per_point=args.paths_per_point,
-                           resolution=args.resolution)
+                           resolution=args.resolution, relative_ci=args.relative_ci)
     try:
         with progress_reporter("bar", f"datagen {args.split}", args.shards, "shard") as progress:
             written = generate(args.out, args.split, args.shards, config, progress)

@@ -20,19 +20,29 @@ class Metrics:
         return asdict(self)
 
 
-def relmse(test: np.ndarray, reference: np.ndarray, epsilon: float = RELMSE_EPSILON) -> float:
+def relmse(test: np.ndarray, reference: np.ndarray, epsilon: float = RELMSE_EPSILON,
+           mask: np.ndarray | None = None) -> float:
+    """Mean of (test - ref)^2 / (ref^2 + eps) over channels and pixels (of `mask` if given)."""
     t = np.asarray(test, dtype=np.float64)[..., :3]
     r = np.asarray(reference, dtype=np.float64)[..., :3]
-    return float(np.mean((t - r) ** 2 / (r * r + epsilon)))
+    per_pixel = np.mean((t - r) ** 2 / (r * r + epsilon), axis=-1)
+    return float(per_pixel[mask].mean() if mask is not None else per_pixel.mean())
 
 
-def hdr_flip(test: np.ndarray, reference: np.ndarray) -> float:
+def hdr_flip_map(test: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Per-pixel HDR-FLIP error (H, W)."""
     import flip_evaluator  # imported here: its OpenMP runtime is only needed for comparisons
 
     t = np.ascontiguousarray(np.maximum(test[..., :3], 0.0), dtype=np.float32)
     r = np.ascontiguousarray(np.maximum(reference[..., :3], 0.0), dtype=np.float32)
-    _, mean_error, _ = flip_evaluator.evaluate(r, t, "HDR", applyMagma=False)
-    return float(mean_error)
+    error_map, _, _ = flip_evaluator.evaluate(r, t, "HDR", applyMagma=False)
+    return np.asarray(error_map).reshape(r.shape[:2])
+
+
+def hdr_flip(test: np.ndarray, reference: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Mean HDR-FLIP, over the pixels of `mask` if given."""
+    error_map = hdr_flip_map(test, reference)
+    return float(error_map[mask].mean() if mask is not None else error_map.mean())
 
 
 def compare_images(test: np.ndarray, reference: np.ndarray) -> Metrics:

@@ -5,7 +5,8 @@ log-uniform in mean free paths) and `points_per_shard` samples drawn as in the p
 a random ray from outside the cloud's bounding sphere, a delta-tracked collision x
 along it (a free-flight point, so points follow where light actually interacts), a
 uniformly random light direction, and L_i(x, ray direction) for a unit-irradiance
-delta sun without sky, estimated by the path tracer's own L_i estimator.
+delta sun without sky, estimated by the path tracer's own L_i estimator with a fixed
+number of paths, or to a relative 95% confidence target capped at that number.
 
 Shards are safetensors files written atomically; generation is resumable (existing
 shards are skipped) and deterministic per (split seed, shard index). Training and
@@ -41,7 +42,8 @@ SPLIT_SEEDS = {"train": 0, "validation": 1_000_003}
 @dataclass(frozen=True)
 class DatagenConfig:
     points_per_shard: int = 256
-    paths_per_point: int = 512  # fixed count; the shard records the achieved 95% half-width
+    paths_per_point: int = 512  # fixed count (or the cap with relative_ci); shards record the 95% half-width
+    relative_ci: float | None = None  # target relative 95% half-width per point (two-stage, unbiased)
     resolution: int = 64
     cloud_size_mfp: tuple[float, float] = (10.0, 200.0)  # cloud extent in mean free paths
     albedo: float = 0.99
@@ -106,7 +108,7 @@ def generate_shard(config: DatagenConfig, split: str, index: int) -> dict[str, t
     toward_light = _random_directions(rng, len(points))
     point_suns = np.stack([pack_suns([Sun(-l, np.ones(3), 0.0)]) for l in toward_light])
     estimate = estimate_inscattered(scene, points, view, np.tile(medium.phase, (len(points), 1)),
-                                    config.max_bounces, seed=seed, relative_half_width=None,
+                                    config.max_bounces, seed=seed, relative_half_width=config.relative_ci,
                                     max_samples=config.paths_per_point, point_suns=point_suns)
     descriptor = compute_descriptor(medium, torch.from_numpy(points), torch.from_numpy(view),
                                     torch.from_numpy(toward_light),

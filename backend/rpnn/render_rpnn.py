@@ -16,6 +16,7 @@ is not black.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from pathlib import Path
@@ -32,18 +33,44 @@ from .scene.format import SceneFile
 from .tracing.integrator import camera_collisions
 
 MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
-# The default: the smallest shipped model that meets the accuracy target in
+# The default width: the smallest shipped model that meets the accuracy target in
 # `rpnn bench rpnn` (or, if none does, the most accurate); see samples/models/README.md.
-SHIPPED_MODEL = MODELS / "rpnn-w64.safetensors"
+DEFAULT_WIDTH = 64
 
 
-def resolve_model(path: Path | None) -> Path:
-    if path is not None:
-        return Path(path)
-    if not SHIPPED_MODEL.is_file():
-        raise RpnnError(f"the shipped RPNN model '{SHIPPED_MODEL}' is missing",
+def levels_needed(size_mfp: float, base_spacing_mfp: float = 0.5) -> int:
+    """The fewest levels whose coarsest stencil (8 spacings along the light) spans the
+    cloud: 8 * base * 2^(K-1) >= size."""
+    return max(1, math.ceil(math.log2(max(size_mfp, 1e-9) / (8.0 * base_spacing_mfp))) + 1)
+
+
+def shipped_models() -> list[tuple[int, int, Path]]:
+    """(levels, width, path) of every shipped model, read from their descriptions."""
+    found = []
+    for path in sorted(MODELS.glob("rpnn-*.safetensors")):
+        description = json.loads(path.with_suffix(".json").read_text())
+        found.append((description["network"]["levels"], description["network"]["width"], path))
+    return found
+
+
+def select_model(size_mfp: float, width: int = DEFAULT_WIDTH) -> Path:
+    """The shipped model of `width` with the fewest levels that still span the cloud
+    (the most levels shipped if none does): model no more than the scene needs."""
+    candidates = sorted((levels, path) for levels, w, path in shipped_models() if w == width)
+    if not candidates:
+        raise RpnnError(f"no shipped RPNN model of width {width} in '{MODELS}'",
                         "pass --model with a trained model (rpnn train writes OUT/model.safetensors)")
-    return SHIPPED_MODEL
+    needed = levels_needed(size_mfp)
+    for levels, path in candidates:
+        if levels >= needed:
+            return path
+    return candidates[-1][1]
+
+
+def cloud_size_mfp(scene: RenderScene) -> float:
+    medium = scene.media[0]
+    box_lo, box_hi = medium.world_bounds()
+    return float(np.max(box_hi - box_lo)) * medium.extinction
 
 
 def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) -> list[str]:
@@ -65,9 +92,7 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
     if np.any(spec.albedo < lo - 1e-9) or np.any(spec.albedo > hi + 1e-9):
         raise RpnnError(f"volumes[0].albedo {spec.albedo.tolist()} is outside the model's range [{lo}, {hi}]",
                         "use an albedo in that range, train a model for it, or render with --method path_trace")
-    medium = scene.media[0]
-    box_lo, box_hi = medium.world_bounds()
-    size_mfp = float(np.max(box_hi - box_lo)) * medium.extinction
+    size_mfp = cloud_size_mfp(scene)
     size_lo, size_hi = domain.get("cloud_size_mfp", [0.0, math.inf])
     if not size_lo <= size_mfp <= size_hi:
         warnings.append(f"the cloud spans {size_mfp:.0f} mean free paths, outside the {size_lo:.0f}-{size_hi:.0f} "
@@ -121,6 +146,12 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     return RenderResult((accum / samples).astype(np.float32), seconds, samples * w * h)
 
 
-def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene) -> tuple[ModelFile, list[str]]:
-    model = load_model(resolve_model(model_path), device=scene.media[0].values.device)
-    return model, check_domain(model, scene_file, scene)
+def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene
+                   ) -> tuple[ModelFile, Path, list[str]]:
+    """The given model, or the shipped one the scene needs; with the domain warnings."""
+    if len(scene.media) != 1:
+        raise RpnnError(f"the scene has {len(scene.media)} volumes; the RPNN renderer supports one",
+                        "join the volumes into one grid, or render with --method path_trace")
+    path = Path(model_path) if model_path is not None else select_model(cloud_size_mfp(scene))
+    model = load_model(path, device=scene.media[0].values.device)
+    return model, path, check_domain(model, scene_file, scene)

@@ -6,10 +6,11 @@ import torch
 
 from rpnn.descriptor import DescriptorConfig
 from rpnn.errors import RpnnError
-from rpnn.model_io import ModelFile, load_model, save_model
+from rpnn.model_io import ModelFile
 from rpnn.network import NetworkConfig, RadiancePredictor
 from rpnn.render import render_path_traced
-from rpnn.render_rpnn import SHIPPED_MODEL, check_domain, render_rpnn
+from rpnn.render_rpnn import (check_domain, cloud_size_mfp, levels_needed, load_for_scene, render_rpnn,
+                              select_model, shipped_models)
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.volume.procedural import CloudShape, cumulus
@@ -75,10 +76,19 @@ def test_sky_and_cloud_size_outside_training_warn(tmp_path):
     assert any("sky light" in w for w in warnings) and any("mean free paths" in w for w in warnings)
 
 
+def test_the_model_is_sized_to_the_scene():
+    # The coarsest stencil spans 8 x 0.5 x 2^(K-1) mean free paths.
+    assert levels_needed(64.0) == 5 and levels_needed(65.0) == 6 and levels_needed(1.0) == 1
+    shipped = {(levels, width) for levels, width, _ in shipped_models()}
+    assert {(5, 64), (6, 64), (7, 64)} <= shipped
+    assert "k5" in select_model(40.0).name and "k6" in select_model(100.0).name
+    assert "k7" in select_model(200.0).name and "k7" in select_model(5000.0).name  # the largest shipped
+
+
 def test_shipped_model_agrees_loosely_with_the_path_tracer(tmp_path):
     scene_file, scene = _scene(tmp_path)
-    model = load_model(SHIPPED_MODEL)
-    assert check_domain(model, scene_file, scene) == []
+    model, path, warnings = load_for_scene(None, scene_file, scene)
+    assert warnings == [] and path == select_model(cloud_size_mfp(scene))
     rpnn = render_rpnn(scene, model, 16, 1).rgba
     reference = render_path_traced(scene, 512, 2, 256).rgba
     assert np.isfinite(rpnn).all()

@@ -1,13 +1,16 @@
 """`rpnn bench rpnn`: accuracy against model size against time, on validation clouds.
 
 Validation scenes are procedural cumulus clouds from seeds disjoint from all training
-data (optical size fixed by --cloud-size-mfp), framed edge to edge by a camera from the side, a sun from a
+data (optical size fixed by --cloud-size-mfp), framed by a camera from the side, a sun from a
 random upper direction, no sky (the RPNN does not model sky in-scattering). For each
 scene: a converged path-traced reference; every model at a ladder of samples per
 pixel; our path tracer at a ladder. Error is relMSE (eps 0.01) and mean HDR-FLIP
 against the reference. The speed-up is the path tracer's time to reach the RPNN's
 converged error (its error at the most samples; the path tracer's error is
 interpolated as relMSE proportional to 1/time from its own ladder) over the RPNN's time.
+Errors are reported over the whole frame and over the cloud's pixels only (where the
+reference's alpha exceeds 0.01): the sky around a cloud is error-free for every
+method and dilutes whole-frame means by the cloud's coverage.
 Writes bench_rpnn.csv, bench_rpnn.json and one error-vs-time PNG per scene.
 """
 
@@ -60,8 +63,8 @@ def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float,
                      "albedo": [0.99] * 3, "phase": {"type": "henyey_greenstein", "g": 0.857}}],
         "suns": [{"direction": [-c for c in toward_sun], "irradiance": [3.0] * 3, "angle": 0.0}],
         "sky": {"radiance": [0.0, 0.0, 0.0]},
-        # The grid spans [-1, 1]^3: a 50 mm lens 3 units away frames it edge to edge.
-        "camera": {"projection": "perspective", "resolution": [resolution, resolution], "focal_length_mm": 50.0,
+        # The grid spans [-1, 1]^3; an 80 mm lens 3 units away frames the cloud inside it.
+        "camera": {"projection": "perspective", "resolution": [resolution, resolution], "focal_length_mm": 80.0,
                    "camera_to_world": [[1, 0, 0, 0], [0, 0, -1, -3.0], [0, 1, 0, 0], [0, 0, 0, 1]]},
         "render": {"method": "path_trace", "samples": samples, "seed": 0, "max_bounces": 256},
     }
@@ -119,11 +122,18 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             write_exr(out / f"{name}_reference.exr", reference.rgba)
             write_png(out / f"{name}_reference.png", to_srgb8(reference.rgba[..., :3]))
             print(f"{name}: reference {args.reference_samples} spp in {reference.seconds:.1f} s", flush=True)
+            cloud = reference.rgba[..., 3] > 0.01
+
+            def errors(image: np.ndarray) -> dict:
+                return dict(relmse=relmse(image, reference.rgba), flip=hdr_flip(image, reference.rgba),
+                            relmse_cloud=relmse(image, reference.rgba, mask=cloud),
+                            flip_cloud=hdr_flip(image, reference.rgba, mask=cloud),
+                            coverage=float(cloud.mean()))
+
             for spp in pt_ladder:
                 result = render_path_traced(scene, spp, index, 256)
                 rows.append(dict(scene=name, label="path tracer", model="", weights=0, spp=spp,
-                                 seconds=result.seconds, relmse=relmse(result.rgba, reference.rgba),
-                                 flip=hdr_flip(result.rgba, reference.rgba)))
+                                 seconds=result.seconds, **errors(result.rgba)))
             for (path, model), model_name in zip(loaded, names):
                 check_domain(model, scene_file, scene)
                 weights = sum(p.numel() for p in model.network.parameters())
@@ -132,10 +142,11 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                 for spp in ladder:
                     result = render_rpnn(scene, model, spp, index)
                     rows.append(dict(scene=name, label=label, model=model_name, weights=weights, spp=spp,
-                                     seconds=result.seconds, relmse=relmse(result.rgba, reference.rgba),
-                                     flip=hdr_flip(result.rgba, reference.rgba)))
-                    print(f"  {label} {spp:4d} spp {result.seconds:6.2f} s relMSE {rows[-1]['relmse']:.4g} "
-                          f"FLIP {rows[-1]['flip']:.4f}", flush=True)
+                                     seconds=result.seconds, **errors(result.rgba)))
+                    r = rows[-1]
+                    print(f"  {label} {spp:4d} spp {result.seconds:6.2f} s relMSE {r['relmse']:.4g} FLIP "
+                          f"{r['flip']:.4f}; cloud only ({r['coverage']:.0%} of the frame): relMSE "
+                          f"{r['relmse_cloud']:.4g} FLIP {r['flip_cloud']:.4f}", flush=True)
                 write_png(out / f"{name}_{model_name}.png", to_srgb8(result.rgba[..., :3]))
             _plot(rows, name, out / f"{name}.png")
     with open(out / "bench_rpnn.csv", "w", newline="") as f:
@@ -159,6 +170,9 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                  "mean_relmse": float(np.mean([f["relmse"] for f in finals])),
                  "mean_relmse_without_reference_noise": float(np.mean(denoised)),
                  "mean_flip": float(np.mean([f["flip"] for f in finals])),
+                 "mean_relmse_cloud": float(np.mean([f["relmse_cloud"] for f in finals])),
+                 "mean_flip_cloud": float(np.mean([f["flip_cloud"] for f in finals])),
+                 "mean_coverage": float(np.mean([f["coverage"] for f in finals])),
                  "mean_seconds": float(np.mean([f["seconds"] for f in finals])),
                  "speedup_vs_path_tracer_at_equal_error": float(np.exp(np.mean(np.log(speedups))))}
         entry["meets_targets"] = entry["mean_relmse"] <= RELMSE_TARGET and entry["mean_flip"] <= FLIP_TARGET
@@ -170,8 +184,10 @@ def bench_rpnn(args: argparse.Namespace) -> None:
     summary["default_reason"] = ("smallest model meeting the targets" if meeting
                                  else "no model meets the targets: the most accurate one")
     (out / "bench_rpnn.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print("\nmodel   weights   relMSE  (- ref. noise)   FLIP   seconds  speed-up vs PT at equal error")
+    print("\nmodel      weights  relMSE (- ref. noise)  FLIP    cloud: relMSE  FLIP    seconds  speed-up vs PT")
     for m in summary["models"]:
-        print(f"{m['model']:<7} {m['weights']:>7}  {m['mean_relmse']:.4g}  ({m['mean_relmse_without_reference_noise']:.4g})"
-              f"  {m['mean_flip']:.4f}  {m['mean_seconds']:7.2f}  {m['speedup_vs_path_tracer_at_equal_error']:.2f}x")
-    print(f"default: {summary['default']} ({summary['default_reason']})")
+        print(f"{m['model']:<10} {m['weights']:>7}  {m['mean_relmse']:.4g} ({m['mean_relmse_without_reference_noise']:.2g})"
+              f"  {m['mean_flip']:.4f}  {m['mean_relmse_cloud']:.4g}  {m['mean_flip_cloud']:.4f}  "
+              f"{m['mean_seconds']:7.2f}  {m['speedup_vs_path_tracer_at_equal_error']:.1f}x")
+    print(f"default: {summary['default']} ({summary['default_reason']}); the renderer's default width is "
+          f"rpnn.render_rpnn.DEFAULT_WIDTH")
