@@ -73,12 +73,16 @@ def cloud_size_mfp(scene: RenderScene) -> float:
     return float(np.max(box_hi - box_lo)) * medium.extinction
 
 
-def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) -> list[str]:
-    """Refuse what the model cannot render; return warnings for what it renders less well."""
-    warnings = []
+def _require_one_volume(scene: RenderScene) -> None:
     if len(scene.media) != 1:
         raise RpnnError(f"the scene has {len(scene.media)} volumes; the RPNN renderer supports one",
                         "join the volumes into one grid, or render with --method path_trace")
+
+
+def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) -> list[str]:
+    """Refuse what the model cannot render; return warnings for what it renders less well."""
+    warnings = []
+    _require_one_volume(scene)
     spec = scene_file.volumes[0]
     domain = model.domain
     phase = domain.get("phase", {})
@@ -115,7 +119,6 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     hit = np.zeros((h, w), dtype=np.bool_)
     position = np.zeros((h, w, 3))
     direction = np.zeros((h, w, 3))
-    medium_index = np.zeros((h, w), dtype=np.int64)
     direct = np.zeros((h, w, 3))
     background = np.zeros((h, w, 3))
     started = time.perf_counter()
@@ -123,7 +126,7 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     for s in range(samples):
         hit[:] = False
         background[:] = 0.0
-        camera_collisions(*args, cam, seed, s, hit, position, direction, medium_index, direct, background)
+        camera_collisions(*args, cam, seed, s, hit, position, direction, direct, background)
         radiance = np.array(background)
         points = torch.from_numpy(position[hit])
         views = torch.from_numpy(direction[hit])
@@ -149,9 +152,7 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
 def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene
                    ) -> tuple[ModelFile, Path, list[str]]:
     """The given model, or the shipped one the scene needs; with the domain warnings."""
-    if len(scene.media) != 1:
-        raise RpnnError(f"the scene has {len(scene.media)} volumes; the RPNN renderer supports one",
-                        "join the volumes into one grid, or render with --method path_trace")
+    _require_one_volume(scene)
     path = Path(model_path) if model_path is not None else select_model(cloud_size_mfp(scene))
     model = load_model(path, device=scene.media[0].values.device)
     return model, path, check_domain(model, scene_file, scene)

@@ -93,3 +93,13 @@ def test_shipped_model_agrees_loosely_with_the_path_tracer(tmp_path):
     reference = render_path_traced(scene, 512, 2, 256).rgba
     assert np.isfinite(rpnn).all()
     assert rpnn[..., :3].mean() == pytest.approx(reference[..., :3].mean(), rel=0.25)
+
+
+def test_two_volumes_are_refused(tmp_path):
+    values = cumulus(CloudShape(resolution=16, noise_octaves=2), seed=1)
+    data = scene_dict(str(write_grid(tmp_path, values)), box_matrix(2.0, 16), density=40.0, albedo=(0.99,) * 3,
+                      phase={"type": "henyey_greenstein", "g": 0.857}, suns=[SUN])
+    data["volumes"].append(dict(data["volumes"][0], name="second"))
+    scene_file = load_scene_file(write_scene(tmp_path, data))
+    with pytest.raises(RpnnError, match="supports one"):
+        load_for_scene(None, scene_file, build_render_scene(scene_file))

@@ -180,13 +180,13 @@ def inscattered_samples(values, majorants, rows, point_suns, sky, points, direct
 
 
 @njit(cache=True, parallel=True)
-def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit, position, direction, medium,
+def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit, position, direction,
                       direct, background):
     """The RPNN renderer's Monte Carlo part for sample index `sample` of every pixel
     (same random streams as `render_samples`): the first real collision along the
-    camera ray (hit, position, direction, medium index), the direct sun there
-    (phase x irradiance x ratio-tracked transmittance, before albedo), or the sky
-    radiance if the ray escapes."""
+    camera ray (hit, position, direction), the direct sun there (phase x irradiance x
+    ratio-tracked transmittance, before albedo), or the sky radiance if the ray
+    escapes."""
     height, width = hit.shape
     for pixel in prange(height * width):
         py = pixel // width
@@ -212,7 +212,6 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit
         direction[py, px, 0] = dx
         direction[py, px, 1] = dy
         direction[py, px, 2] = dz
-        medium[py, px] = m
         phase = rows[m][PHASE_START:PHASE_START + PHASE_PARAMS]
         r, g, b, state = _direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state)
         direct[py, px, 0] = r
