@@ -1,0 +1,44 @@
+"""Regimes where methods fail: both renderers stay finite and warn where accuracy is poor."""
+
+import numpy as np
+import pytest
+
+from rpnn.render import render_path_traced
+from rpnn.render_rpnn import load_for_scene, render_rpnn
+from rpnn.scene.build import build_render_scene
+from rpnn.scene.format import load_scene_file
+from rpnn.volume.procedural import CloudShape, cumulus
+from scenes import box_matrix, perspective_camera, scene_dict, write_grid, write_scene
+
+SUN = [{"direction": [0.3, 0.5, -0.8], "irradiance": [3.0] * 3}]
+CASES = {
+    "very dense": (dict(density=2000.0, suns=SUN), "mean free paths"),
+    "very thin": (dict(density=0.01, suns=SUN), "mean free paths"),
+    "zero density": (dict(density=0.0, suns=SUN), "mean free paths"),
+    "sun below the cloud": (dict(density=40.0, suns=[{"direction": [0, 0, 1], "irradiance": [3.0] * 3}]), None),
+    "sun along the view (gamma = 0)": (dict(density=40.0, suns=[{"direction": [0, -1, 0], "irradiance": [3.0] * 3}]),
+                                       None),
+    "camera inside the cloud": (dict(density=40.0, suns=SUN,
+                                     camera=perspective_camera((0, 0, -0.2), (12, 9))), None),
+}
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_both_renderers_stay_finite(tmp_path, name):
+    settings, warning = CASES[name]
+    values = cumulus(CloudShape(resolution=24, noise_octaves=2), seed=2)
+    kwargs = dict(albedo=(0.99,) * 3, phase={"type": "henyey_greenstein", "g": 0.857},
+                  camera=perspective_camera((0, -4, 0), (12, 9)))
+    kwargs.update(settings)
+    scene_file = load_scene_file(write_scene(tmp_path, scene_dict(str(write_grid(tmp_path, values)),
+                                                                 box_matrix(2.0, 24), **kwargs)))
+    scene = build_render_scene(scene_file)
+    path_traced = render_path_traced(scene, 4, 0, 256).rgba
+    model, _, warnings = load_for_scene(None, scene_file, scene)
+    rpnn = render_rpnn(scene, model, 2, 0).rgba
+    assert np.isfinite(path_traced).all() and np.isfinite(rpnn).all()
+    assert (path_traced >= 0).all() and (rpnn >= 0).all()
+    if warning is None:
+        assert warnings == []
+    else:
+        assert any(warning in w for w in warnings)
