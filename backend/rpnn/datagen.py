@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
@@ -26,6 +25,7 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from .atomic import atomic_path
 from .descriptor import DescriptorConfig, compute_descriptor
 from .lights import Sun, pack_suns
 from .phase import henyey_greenstein
@@ -145,9 +145,8 @@ def generate(folder: Path, split: str, shards: int, config: DatagenConfig,
         path = shard_path(folder, index)
         if not path.exists():
             tensors = generate_shard(config, split, index)
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp), metadata={"split": split})
-            os.replace(tmp, path)
+            with atomic_path(path) as tmp:
+                save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp), metadata={"split": split})
             written += 1
         if progress is not None:
             progress(index + 1, shards)

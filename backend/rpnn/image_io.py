@@ -1,8 +1,6 @@
 """Images: OpenEXR float32 RGBA (what Blender loads), PNG previews; atomic writes.
 
-Every write goes to a temporary file in the destination folder and is renamed over
-the target only when complete, so a crash or a cancel never leaves a partial file
-and never destroys a good earlier output.
+Every write goes through rpnn.atomic.atomic_path.
 """
 
 from __future__ import annotations
@@ -10,31 +8,13 @@ from __future__ import annotations
 import os
 import struct
 import zlib
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import OpenEXR
 
+from .atomic import atomic_path
 from .errors import RpnnError
-
-
-@contextmanager
-def atomic_path(path: Path) -> Iterator[Path]:
-    """A temporary path beside `path`, renamed onto it if the block succeeds."""
-    path = Path(path)
-    if not path.parent.is_dir():
-        raise RpnnError(f"output folder '{path.parent}' does not exist", "create it or choose another output path")
-    if not os.access(path.parent, os.W_OK):
-        raise RpnnError(f"output folder '{path.parent}' is not writable", "choose a writable output path")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def write_exr(path: Path, rgba: np.ndarray) -> None:

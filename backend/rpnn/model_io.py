@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
+from .atomic import atomic_path
 from .descriptor import DescriptorConfig
 from .errors import RpnnError
 from .network import NetworkConfig, RadiancePredictor
@@ -44,24 +45,23 @@ def _sha256(path: Path) -> str:
 def save_model(path: Path, model: ModelFile) -> None:
     """Write `path` (.safetensors) and its .json, each atomically."""
     path = Path(path)
-    weights_tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     state = {k: v.detach().cpu().contiguous() for k, v in model.network.state_dict().items()}
-    save_file(state, str(weights_tmp))
-    os.chmod(weights_tmp, 0o644)  # safetensors creates its file owner-only; models are shared
-    description = {
-        "format": MODEL_FORMAT,
-        "version": MODEL_VERSION,
-        "network": model.network.config.as_dict(),
-        "descriptor": {"levels": model.descriptor.levels, "base_spacing_mfp": model.descriptor.base_spacing_mfp},
-        "domain": model.domain,
-        "info": model.info,
-        "weights_sha256": _sha256(weights_tmp),
-    }
-    json_path = path.with_suffix(".json")
-    json_tmp = json_path.with_name(f".{json_path.name}.{os.getpid()}.tmp")
-    json_tmp.write_text(json.dumps(description, indent=2) + "\n")
-    os.replace(weights_tmp, path)
-    os.replace(json_tmp, json_path)
+    # The weights are renamed into place first, then their description.
+    with atomic_path(path.with_suffix(".json")) as json_tmp:
+        with atomic_path(path) as weights_tmp:
+            save_file(state, str(weights_tmp))
+            os.chmod(weights_tmp, 0o644)  # safetensors creates its file owner-only; models are shared
+            description = {
+                "format": MODEL_FORMAT,
+                "version": MODEL_VERSION,
+                "network": model.network.config.as_dict(),
+                "descriptor": {"levels": model.descriptor.levels,
+                               "base_spacing_mfp": model.descriptor.base_spacing_mfp},
+                "domain": model.domain,
+                "info": model.info,
+                "weights_sha256": _sha256(weights_tmp),
+            }
+            json_tmp.write_text(json.dumps(description, indent=2) + "\n")
 
 
 def load_model(path: Path, device: str | torch.device = "cpu") -> ModelFile:

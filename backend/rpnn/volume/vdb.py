@@ -17,6 +17,7 @@ from types import ModuleType
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..errors import RpnnError
 
 _openvdb: ModuleType | None = None
@@ -128,6 +129,5 @@ def write_float_grid(path: Path, grid_name: str, values: np.ndarray,
     grid.name = grid_name
     grid.transform = vdb.createLinearTransform(voxelSize=voxel_size)
     grid.gridClass = vdb.GridClass.FOG_VOLUME
-    tmp = Path(path).with_name(Path(path).name + ".tmp")
-    vdb.write(os.fspath(tmp), grids=[grid])
-    os.replace(tmp, path)
+    with atomic_path(Path(path)) as tmp:
+        vdb.write(os.fspath(tmp), grids=[grid])
