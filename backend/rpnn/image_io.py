@@ -62,9 +62,9 @@ def _find_channel(channels: dict, name: str) -> str | None:
     return matches[0] if matches else None
 
 
-def to_srgb8(rgb: np.ndarray, exposure: float = 0.0) -> np.ndarray:
+def to_srgb8(rgb: np.ndarray) -> np.ndarray:
     """Linear RGB -> 8-bit sRGB (the standard transfer curve, clipped)."""
-    x = np.clip(np.asarray(rgb, dtype=np.float64) * 2.0 ** exposure, 0.0, 1.0)
+    x = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
     srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
     return np.round(srgb * 255.0).astype(np.uint8)
 

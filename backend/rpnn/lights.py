@@ -20,9 +20,8 @@ from numba import njit
 from .frame import direction_around
 from .rng import next_uniform
 
-# Layout of a packed sun row.
-SUN_TOWARD = slice(0, 3)
-SUN_WEIGHT = slice(3, 6)
+# Layout of a packed sun row: toward-sun direction (0:3), per-sample weight L / pdf
+# per channel (3:6), cos of the half angle (6).
 SUN_COS_HALF_ANGLE = 6
 SUN_ROW = 7
 
@@ -47,7 +46,7 @@ def pack_suns(suns: list[Sun]) -> np.ndarray:
 
 @njit(cache=True)
 def sample_sun_direction(sun, state):
-    """A direction toward the sun, uniform over its disc (weight: the row's SUN_WEIGHT)."""
+    """A direction toward the sun, uniform over its disc (weight: the row's 3:6)."""
     cos_half = sun[SUN_COS_HALF_ANGLE]
     if cos_half >= 1.0:
         return sun[0], sun[1], sun[2], state
