@@ -3,7 +3,8 @@
     .venv/bin/python samples/make_samples.py
 
 Writes samples/clouds/cumulus.vdb (128^3, voxel size 1/32 so the cloud spans 4
-units) and samples/scenes/cumulus.json (sun from the upper right, blue sky).
+units) and samples/scenes/cumulus.json (sun from the upper right, blue sky), and
+the benchmark scenes of `rpnn bench chart` in samples/bench/ (rpnn.bench.scenes).
 """
 
 import json
@@ -12,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rpnn.bench.scenes import write_benchmark_scenes
 from rpnn.volume.procedural import CloudShape, cumulus
 from rpnn.volume.vdb import write_float_grid
 
@@ -59,6 +61,8 @@ def main() -> None:
     }
     (HERE / "scenes" / "cumulus.json").write_text(json.dumps(scene, indent=2) + "\n")
     print(f"wrote {vdb} ({vdb.stat().st_size / 1e6:.1f} MB) and the scene file")
+    bench = write_benchmark_scenes(HERE / "bench")
+    print(f"wrote {len(bench)} benchmark scenes to {HERE / 'bench'}")
 
 
 if __name__ == "__main__":

@@ -24,6 +24,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rpnn", description="RPNN cloud rendering backend.")
     parser.add_argument("--version", action="version", version=f"rpnn {__version__}")
@@ -36,6 +43,9 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--preview", type=Path, help="also write an sRGB PNG preview here")
     render.add_argument("--method", choices=("path_trace", "rpnn"), help="override the scene's render.method")
     render.add_argument("--model", type=Path, help="RPNN model file for --method rpnn (default: the shipped model)")
+    render.add_argument("--fallback-paths", type=_non_negative_int, default=4,
+                        help="RPNN: path-traced L_i paths for each sample whose descriptor is outside the model's "
+                             "training distribution (0: no fallback)")
     render.add_argument("--samples", type=_positive_int, help="override samples per pixel")
     render.add_argument("--seed", type=int, help="override the random seed")
     render.add_argument("--max-bounces", type=int, help="override the maximum number of scattering bounces")
@@ -80,6 +90,14 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--minutes", type=float, help="stop after this much training time (resumable)")
     train.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
 
+    calibrate = sub.add_parser("calibrate", help="fit a model's out-of-distribution detector on its training data",
+                               description="Fit the training-descriptor distribution that lets the RPNN renderer "
+                                           "path-trace samples outside it (rpnn train does this itself; use "
+                                           "this for older models). Rewrites MODEL and its .json.")
+    calibrate.add_argument("model", type=Path, help="model .safetensors")
+    calibrate.add_argument("data", type=Path, help="the model's training shards")
+    calibrate.add_argument("validation", type=Path, help="validation shards (reports their flagged fraction)")
+
     bench = sub.add_parser("bench", help="benchmarks that print ratios against a baseline run side by side")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
     pt = bench_sub.add_parser("pt", help="our path tracer vs Cycles at equal error",
@@ -106,6 +124,42 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--reference-samples", type=_positive_int, default=2048)
     rp.add_argument("--threads", type=_positive_int)
     rp.add_argument("--out", type=Path, default=Path("bench-out/rpnn"))
+    chart = bench_sub.add_parser("chart", help="error vs time of every method on the benchmark scenes",
+                                 description="For each benchmark scene (thin, medium, dense, backlit, grazing sun, "
+                                             "hard-edged box): a converged path-traced reference, then our path "
+                                             "tracer, Cycles and the RPNN (every model; the default also without "
+                                             "its out-of-distribution fallback) over sample ladders. Writes "
+                                             "chart.csv, chart.json, chart.md (summary: equal-error speed-ups, "
+                                             "error floors) and a log-log PNG per scene.")
+    chart.add_argument("--scenes", type=Path, nargs="*", help="scene files (default: samples/bench/*.json)")
+    chart.add_argument("--models", type=Path, nargs="*",
+                       help="model files (default: the shipped ones; the first is then the default model)")
+    chart.add_argument("--resolution", type=_positive_int, help="override the image width (height keeps the aspect)")
+    chart.add_argument("--reference-samples", type=_positive_int, default=8192)
+    chart.add_argument("--pt-ladder", default="1,4,16,64,256,1024", help="path tracer samples per pixel")
+    chart.add_argument("--cycles-ladder", default="1,4,16,64,256", help="Cycles samples per pixel")
+    chart.add_argument("--rpnn-ladder", default="1,2,4,8,16,32", help="RPNN samples per pixel")
+    chart.add_argument("--no-cycles", action="store_true", help="leave Cycles out (no bpy / Blender available)")
+    chart.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1)
+    chart.add_argument("--out", type=Path, default=Path("bench-out/chart"),
+                       help="folder for the results (references are cached here)")
+    flicker = bench_sub.add_parser("flicker", help="frame-to-frame flicker of the RPNN vs path tracing at equal time",
+                                   description="Render a moving-sun and a moving-camera sequence with the RPNN, with "
+                                               "our path tracer at equal time and at many samples; report each "
+                                               "one's temporal noise (second differences over frames). Writes "
+                                               "flicker.csv, flicker.json and frame strips.")
+    flicker.add_argument("--scene", type=Path, help="scene file (default: samples/bench/medium.json)")
+    flicker.add_argument("--model", type=Path, help="RPNN model (default: the one the scene needs)")
+    flicker.add_argument("--frames", type=_positive_int, default=12)
+    flicker.add_argument("--step", type=float, default=2.0, help="degrees the sun or camera turns per frame")
+    flicker.add_argument("--rpnn-samples", type=_positive_int, default=8)
+    flicker.add_argument("--calibration-samples", type=_positive_int, default=16,
+                         help="path tracer samples timed to find its equal-time sample count")
+    flicker.add_argument("--reference-samples", type=_positive_int, default=512,
+                         help="samples of the high-sample path-traced sequence")
+    flicker.add_argument("--resolution", type=_positive_int, help="override the image width")
+    flicker.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1)
+    flicker.add_argument("--out", type=Path, default=Path("bench-out/flicker"))
     return parser
 
 
@@ -125,9 +179,18 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "train":
             from .train import train_command
             train_command(args)
+        elif args.command == "calibrate":
+            from .train import calibrate_command
+            calibrate_command(args)
         elif args.command == "bench" and args.bench == "pt":
             from .bench.pt import bench_pt
             bench_pt(args)
+        elif args.command == "bench" and args.bench == "chart":
+            from .bench.chart import bench_chart
+            bench_chart(args)
+        elif args.command == "bench" and args.bench == "flicker":
+            from .bench.flicker import bench_flicker
+            bench_flicker(args)
         elif args.command == "bench" and args.bench == "rpnn":
             from .bench.rpnn import bench_rpnn
             bench_rpnn(args)

@@ -64,8 +64,8 @@ def local_frame(view: torch.Tensor, toward_light: torch.Tensor) -> torch.Tensor:
     # Degenerate frame (view parallel to the light): Duff et al.'s basis of z.
     sign = torch.where(z[:, 2] >= 0, 1.0, -1.0).to(z.dtype)
     a = -1.0 / (sign + z[:, 2])
-    fallback = torch.stack([1.0 + sign * z[:, 0] ** 2 * a, sign * z[:, 0] * z[:, 1] * a, -sign * z[:, 0]], dim=-1)
-    x = torch.where(length > 1e-9, x / length.clamp_min(1e-30), fallback)
+    any_x = torch.stack([1.0 + sign * z[:, 0] ** 2 * a, sign * z[:, 0] * z[:, 1] * a, -sign * z[:, 0]], dim=-1)
+    x = torch.where(length > 1e-9, x / length.clamp_min(1e-30), any_x)
     y = torch.cross(x, z, dim=-1)
     return torch.stack([x, y, z], dim=1)
 

@@ -17,12 +17,19 @@ from .atomic import atomic_path
 from .errors import RpnnError
 
 
-def write_exr(path: Path, rgba: np.ndarray) -> None:
-    """Write an (H, W, 4) image as float32 R, G, B, A channels."""
+def write_exr(path: Path, rgba: np.ndarray, extra: dict[str, np.ndarray] | None = None) -> None:
+    """Write an (H, W, 4) image as float32 R, G, B, A channels, plus `extra` (H, W)
+    channels by name. Extra names carry no layer prefix ('fallback', not
+    'rpnn.fallback'): Blender reads any layered EXR as a multilayer image, which the
+    compositor and Image Editor treat differently; unprefixed extras it ignores."""
     rgba = np.asarray(rgba, dtype=np.float32)
     if rgba.ndim != 3 or rgba.shape[2] != 4:
         raise ValueError(f"expected an (H, W, 4) image, got {rgba.shape}")
     channels = {name: np.ascontiguousarray(rgba[..., i]) for i, name in enumerate("RGBA")}
+    for name, plane in (extra or {}).items():
+        if "." in name or name in channels or np.shape(plane) != rgba.shape[:2]:
+            raise ValueError(f"extra channel '{name}' must be a new unprefixed name of shape {rgba.shape[:2]}")
+        channels[name] = np.ascontiguousarray(plane, dtype=np.float32)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     with atomic_path(path) as tmp:
         with OpenEXR.File(header, channels) as exr:
@@ -52,6 +59,16 @@ def read_exr(path: Path) -> np.ndarray:
     except Exception as exc:
         raise RpnnError(f"image '{path}' is not a readable OpenEXR file ({exc})", "check the file") from exc
     return np.stack(planes, axis=-1)
+
+
+def read_channel(path: Path, name: str) -> np.ndarray:
+    """One (H, W) float32 channel of an EXR by exact name."""
+    with OpenEXR.File(os.fspath(path), separate_channels=True) as exr:
+        channels = exr.channels()
+        if name not in channels:
+            raise RpnnError(f"image '{path}' has no '{name}' channel (channels: {', '.join(channels)})",
+                            "render it with a method that writes that channel")
+        return np.asarray(channels[name].pixels, dtype=np.float32)
 
 
 def _find_channel(channels: dict, name: str) -> str | None:

@@ -1,6 +1,8 @@
 """Model files: weights as safetensors beside a JSON description; never pickle.
 
-`<name>.safetensors` holds the tensors; `<name>.json` holds the format, the
+`<name>.safetensors` holds the tensors (the network's, and `ood.*`: the training
+descriptor distribution for out-of-distribution detection, rpnn.ood, when the
+model has one); `<name>.json` holds the format, the
 network and descriptor configuration, the domain the model was trained for and
 the SHA-256 of the weights file, so a tampered, truncated or mismatched pair is
 refused with a clear error before any weight is used.
@@ -21,6 +23,7 @@ from .atomic import atomic_path
 from .descriptor import DescriptorConfig
 from .errors import RpnnError
 from .network import NetworkConfig, RadiancePredictor
+from .ood import DescriptorDistribution
 
 MODEL_FORMAT = "rpnn-model"
 MODEL_VERSION = 1
@@ -32,6 +35,7 @@ class ModelFile:
     descriptor: DescriptorConfig
     domain: dict = field(default_factory=dict)  # what the model supports, e.g. albedo, phase g
     info: dict = field(default_factory=dict)  # training facts: samples, validation error, command
+    distribution: DescriptorDistribution | None = None  # training descriptors, for the OOD fallback
 
 
 def _sha256(path: Path) -> str:
@@ -45,7 +49,10 @@ def _sha256(path: Path) -> str:
 def save_model(path: Path, model: ModelFile) -> None:
     """Write `path` (.safetensors) and its .json, each atomically."""
     path = Path(path)
-    state = {k: v.detach().cpu().contiguous() for k, v in model.network.state_dict().items()}
+    tensors = dict(model.network.state_dict())
+    if model.distribution is not None:
+        tensors.update(model.distribution.tensors())
+    state = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
     # The weights are renamed into place first, then their description.
     with atomic_path(path.with_suffix(".json")) as json_tmp:
         with atomic_path(path) as weights_tmp:
@@ -92,9 +99,14 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> ModelFile:
     network = RadiancePredictor(network_config)
     try:
         state = load_file(str(path), device="cpu")
-        network.load_state_dict(state, strict=True)
+        prefix = DescriptorDistribution.PREFIX
+        distribution = DescriptorDistribution.from_tensors(state) if prefix + "mean" in state else None
+        network.load_state_dict({k: v for k, v in state.items() if not k.startswith(prefix)}, strict=True)
     except Exception as exc:  # safetensors header errors, missing or mis-shaped tensors
         raise RpnnError(f"model weights '{path}' do not fit the network in '{json_path}' ({exc})",
                         "use the .safetensors and .json written together") from exc
     network.to(device).eval()
-    return ModelFile(network, descriptor_config, description.get("domain", {}), description.get("info", {}))
+    if distribution is not None:
+        distribution = distribution.to(device)
+    return ModelFile(network, descriptor_config, description.get("domain", {}), description.get("info", {}),
+                     distribution)

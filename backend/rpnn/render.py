@@ -20,6 +20,7 @@ class RenderResult:
     rgba: np.ndarray  # (H, W, 4) float32: mean radiance and alpha
     seconds: float  # wall time of the sample passes
     paths: int  # camera paths traced
+    fallback: np.ndarray | None = None  # RPNN only: (H, W) fraction of samples path-traced (out of distribution)
 
 
 def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces: int,

@@ -12,6 +12,13 @@ was trained for, the optical cloud sizes seen in training. Outside that range th
 renderer refuses (phase, albedo) or warns (cloud size); sky light reaching the cloud
 and scattering inside it is not predicted, which the renderer reports when the sky
 is not black.
+
+Out-of-distribution fallback: every descriptor is scored against the model's
+training-descriptor distribution (rpnn.ood). A sample whose descriptor for any sun
+is outside it gets L_i from the path tracer instead (`fallback_paths` paths from the
+same collision, all suns and the sky; the estimator shared with the training data),
+so those samples are unbiased rather than guessed. The per-pixel fraction of samples
+that fell back is returned with the image (the EXR's `fallback` channel).
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from .model_io import ModelFile, load_model
 from .render import Progress, RenderResult
 from .scene.build import RenderScene
 from .scene.format import SceneFile
+from .tracing.inscatter import estimate_inscattered
 from .tracing.integrator import camera_collisions
 
 MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
@@ -108,7 +116,9 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
 
 
 def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, progress: Progress | None = None,
-                chunk: int = 8192) -> RenderResult:
+                chunk: int = 8192, fallback_paths: int = 4) -> RenderResult:
+    """RPNN render; `fallback_paths` = 0 turns the out-of-distribution fallback off
+    (it is off anyway for a model without a descriptor distribution)."""
     camera = scene.camera
     h, w = camera.height, camera.width
     medium = scene.media[0]
@@ -121,8 +131,11 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     direction = np.zeros((h, w, 3))
     direct = np.zeros((h, w, 3))
     background = np.zeros((h, w, 3))
+    fell_back = np.zeros((h, w))
     started = time.perf_counter()
     network = model.network
+    distribution = model.distribution if fallback_paths > 0 else None
+    max_bounces = int(model.domain.get("max_bounces", 256))
     for s in range(samples):
         hit[:] = False
         background[:] = 0.0
@@ -131,6 +144,7 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
         points = torch.from_numpy(position[hit])
         views = torch.from_numpy(direction[hit])
         scattered = torch.from_numpy(direct[hit]).float()
+        outside = torch.zeros(len(points), dtype=torch.bool)
         for sun in scene.suns:
             toward = torch.from_numpy(np.ascontiguousarray(sun[None, 0:3])).expand_as(points)
             weight = torch.from_numpy(sun[3:6].astype(np.float32))
@@ -139,14 +153,26 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
                 descriptor = compute_descriptor(medium, points[sl], views[sl], toward[sl], model.descriptor)
                 with torch.no_grad():
                     predicted = network.predict(descriptor)
+                    if distribution is not None:
+                        outside[sl] |= distribution.outside(descriptor.densities).cpu()
                 scattered[sl] += predicted[:, None] * weight
+        if outside.any():
+            index = outside.nonzero()[:, 0].numpy()
+            traced = estimate_inscattered(scene, position[hit][index], direction[hit][index],
+                                          np.tile(medium.phase, (len(index), 1)), max_bounces, seed=seed,
+                                          relative_half_width=None, max_samples=fallback_paths,
+                                          first_sample=s * fallback_paths)
+            scattered[index] = torch.from_numpy(direct[hit][index] + traced.mean).float()
+            rows, cols = np.nonzero(hit)
+            fell_back[rows[index], cols[index]] += 1.0
         radiance[hit] = (scattered * albedo).numpy()
         accum[..., :3] += radiance
         accum[..., 3] += hit
         if progress is not None:
             progress(s + 1, samples)
     seconds = time.perf_counter() - started
-    return RenderResult((accum / samples).astype(np.float32), seconds, samples * w * h)
+    return RenderResult((accum / samples).astype(np.float32), seconds, samples * w * h,
+                        fallback=(fell_back / samples).astype(np.float32))
 
 
 def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene

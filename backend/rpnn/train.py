@@ -28,6 +28,7 @@ from .descriptor import DescriptorConfig
 from .errors import RpnnError
 from .model_io import ModelFile, save_model
 from .network import NetworkConfig, RadiancePredictor, log_loss
+from .ood import DescriptorDistribution, fit_distribution
 
 
 def _atomic_save_tensors(tensors: dict, path: Path) -> None:
@@ -94,8 +95,18 @@ def plot_loss(history: list[dict], floor: float, path: Path) -> None:
     plt.close(fig)
 
 
+def fit_ood(data: dict, validation: dict) -> tuple[DescriptorDistribution, dict]:
+    """The training descriptors' distribution (rpnn.ood) and how often it flags the
+    validation clouds' descriptors (in distribution by construction)."""
+    distribution = fit_distribution(data["densities"])
+    flagged = float(distribution.outside(validation["densities"].float()).float().mean())
+    return distribution, {"components": len(distribution.variance), "threshold": float(distribution.threshold),
+                          "validation_flagged_fraction": flagged}
+
+
 def _save_final(out: Path, network: RadiancePredictor, args: argparse.Namespace, datagen: dict, settings: dict,
-                record: dict, samples: int, validation_samples: int, floor: float) -> None:
+                record: dict, samples: int, validation_samples: int, floor: float,
+                ood: tuple[DescriptorDistribution, dict]) -> None:
     domain = {"albedo": [datagen["albedo"] - 0.01, min(1.0, datagen["albedo"] + 0.01)],
               "phase": {"type": "henyey_greenstein", "g": datagen["phase_g"], "tolerance": 0.02},
               "cloud_size_mfp": datagen["cloud_size_mfp"], "max_bounces": datagen["max_bounces"],
@@ -103,9 +114,28 @@ def _save_final(out: Path, network: RadiancePredictor, args: argparse.Namespace,
     info = {"training_samples": samples, "validation_samples": validation_samples, "epoch": record["epoch"],
             "training_seconds": record["seconds"], "validation_loss": record["validation_loss"],
             "validation_noise_floor": floor, "settings": settings, "datagen": datagen,
-            "command": "rpnn " + " ".join(sys.argv[1:])}
+            "command": "rpnn " + " ".join(sys.argv[1:]), "ood": ood[1]}
     save_model(out / "model.safetensors",
-               ModelFile(network, DescriptorConfig(args.levels, datagen["base_spacing_mfp"]), domain, info))
+               ModelFile(network, DescriptorConfig(args.levels, datagen["base_spacing_mfp"]), domain, info, ood[0]))
+
+
+def calibrate_command(args: argparse.Namespace) -> None:
+    """Fit (or refit) a trained model's out-of-distribution detector on its data."""
+    from .model_io import load_model
+
+    model = load_model(args.model)
+    levels = model.descriptor.levels
+    try:
+        data = load_shards(args.data, levels)
+        validation = load_shards(args.validation, levels)
+    except FileNotFoundError as exc:
+        raise RpnnError(str(exc), "pass the model's training and validation shard folders") from exc
+    if data["densities"].shape[1] < levels:
+        raise RpnnError(f"the data has {data['densities'].shape[1]} descriptor levels, the model {levels}",
+                        "pass the data the model was trained on")
+    model.distribution, model.info["ood"] = fit_ood(data, validation)
+    save_model(args.model, model)
+    print(json.dumps({"model": str(args.model), **model.info["ood"]}), flush=True)
 
 
 def train_command(args: argparse.Namespace) -> None:
@@ -140,6 +170,7 @@ def train_command(args: argparse.Namespace) -> None:
         history = saved["history"]
         print(f"resuming after epoch {history[-1]['epoch'] if history else 0}", flush=True)
     floor = noise_floor(validation["target"], validation["half_width"])
+    ood = fit_ood(data, validation)
     n = len(data["target"])
     print(f"{n} training and {len(validation['target'])} validation samples; network {args.levels} levels x "
           f"{args.width} wide, {sum(p.numel() for p in network.parameters())} weights; "
@@ -168,7 +199,7 @@ def train_command(args: argparse.Namespace) -> None:
         _atomic_write_json({"settings": settings, "history": history, "param_groups": groups}, checkpoint)
         best = min(history, key=lambda h: h["validation_loss"])
         if best is record:  # keep the model of the best validation loss, not the last (overfitted) one
-            _save_final(out, network, args, datagen, settings, record, n, len(validation["target"]), floor)
+            _save_final(out, network, args, datagen, settings, record, n, len(validation["target"]), floor, ood)
         print(f"epoch {epoch:4d}  train {record['train_loss']:.5g}  validation {record['validation_loss']:.5g}  "
               f"({seconds / 60:.1f} min){'  *best' if best is record else ''}", flush=True)
         if args.minutes is not None and (time.perf_counter() - started) / 60 >= args.minutes:

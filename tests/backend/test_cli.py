@@ -15,7 +15,7 @@ RPNN = Path(sys.executable).with_name("rpnn")
 
 
 @pytest.mark.parametrize("args", [[], ["render"], ["compare"], ["datagen"], ["train"], ["bench"], ["bench", "pt"],
-                                  ["bench", "rpnn"]])
+                                  ["bench", "rpnn"], ["bench", "chart"], ["bench", "flicker"], ["calibrate"]])
 def test_help(args):
     out = subprocess.run([str(RPNN), *args, "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "usage: rpnn" in out.stdout

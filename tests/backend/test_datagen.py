@@ -8,6 +8,7 @@ import torch
 
 from rpnn.cli import main
 from rpnn.datagen import DatagenConfig, generate, generate_shard, load_shards, shard_path
+from rpnn.model_io import load_model
 
 TINY = DatagenConfig(points_per_shard=16, paths_per_point=32, resolution=24, levels=3)
 
@@ -67,3 +68,9 @@ def test_cli_datagen_then_train(tmp_path, capsys):
     history = json.loads((out / "checkpoint.json").read_text())["history"]
     assert [h["epoch"] for h in history] == [1, 2, 3]
     assert "resuming after epoch 2" in capsys.readouterr().out
+    # Training fits the out-of-distribution detector; `rpnn calibrate` refits it in place.
+    model = load_model(out / "model.safetensors")
+    assert model.distribution is not None and model.info["ood"]["components"] >= 1
+    assert main(["calibrate", str(out / "model.safetensors"), str(tmp_path / "train"), str(tmp_path / "val")]) == 0
+    assert "validation_flagged_fraction" in json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert load_model(out / "model.safetensors").distribution is not None

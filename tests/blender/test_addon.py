@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from blender_run import REPO, run_blender
-from rpnn.image_io import read_exr
+from rpnn.image_io import read_channel, read_exr
 
 BL_EXT = next((Path(sys.executable).parents[1] / "lib").glob(
     "python3.11/site-packages/bpy/*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
@@ -223,11 +223,16 @@ def test_rpnn_method_renders_through_the_operator(tmp_path):
         scene.world = None
         status, message = attempt(method="RPNN", samples=2, filepath={str(out)!r})
         group = scene.compositing_node_group
-        report(status=status, message=message, image=group.nodes["Image"].image.name if group else None)
+        image = group.nodes["Image"].image if group else None
+        report(status=status, message=message, image=image and image.name, type=image and image.type,
+               size=image and list(image.size), channels=image and image.channels)
     """, tmp_path)
     assert result["status"] == ["FINISHED"], result["message"]
-    assert result["image"] == "RPNN Render"
     image = read_exr(out)
+    # The EXR's extra 'fallback' channel must not turn it into a multilayer image for Blender.
+    assert result["image"] == "RPNN Render" and result["type"] == "IMAGE" and result["channels"] == 4
+    assert result["size"] == [image.shape[1], image.shape[0]]
+    assert read_channel(out, "fallback").shape == image.shape[:2]
     assert np.isfinite(image).all() and image[..., 3].max() > 0.5 and image[..., :3].max() > 0.05
 
 

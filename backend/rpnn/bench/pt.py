@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import resource
 import sys
 import tempfile
@@ -33,40 +32,10 @@ from ..image_io import read_exr, to_srgb8, write_exr, write_png
 from ..render import render_path_traced
 from ..scene.build import build_render_scene
 from ..scene.format import load_scene_file
+from .common import scene_copy, time_to_reach
 from .memory import measure as measure_memory
 
 DEFAULT_SCENE = Path(__file__).parents[3] / "samples" / "scenes" / "cumulus.json"
-
-
-def _time_to_reach(error: float, times: np.ndarray, errors: np.ndarray) -> float:
-    """Time at which our error curve reaches `error`, interpolating log t against log e
-    (extrapolating with the end segments)."""
-    log_t = np.log(times)
-    log_e = np.log(errors)
-    order = np.argsort(log_e)
-    log_t, log_e = log_t[order], log_e[order]
-    target = math.log(error)
-    if target <= log_e[0]:
-        i = 0
-    elif target >= log_e[-1]:
-        i = len(log_e) - 2
-    else:
-        i = int(np.searchsorted(log_e, target)) - 1
-    slope = (log_t[i + 1] - log_t[i]) / (log_e[i + 1] - log_e[i])
-    return float(math.exp(log_t[i] + slope * (target - log_e[i])))
-
-
-def _scene_copy(scene_path: Path, width: int | None, folder: Path) -> Path:
-    data = json.loads(scene_path.read_text())
-    for volume in data["volumes"]:
-        vdb = Path(volume["vdb"])
-        volume["vdb"] = str(vdb if vdb.is_absolute() else (scene_path.parent / vdb).resolve())
-    if width is not None:
-        w, h = data["camera"]["resolution"]
-        data["camera"]["resolution"] = [width, max(1, round(h * width / w))]
-    path = folder / "scene.json"
-    path.write_text(json.dumps(data))
-    return path
 
 
 def bench_pt(args: argparse.Namespace) -> None:
@@ -81,7 +50,7 @@ def bench_pt(args: argparse.Namespace) -> None:
     out.mkdir(parents=True, exist_ok=True)
     set_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
-        scene_file = load_scene_file(_scene_copy(scene_path, args.resolution, Path(tmp)))
+        scene_file = load_scene_file(scene_copy(scene_path, args.resolution, Path(tmp)))
         settings = scene_file.render
         cam = scene_file.camera
         print(f"scene {scene_path.name} at {cam.width}x{cam.height}, max bounces {settings.max_bounces}, "
@@ -127,7 +96,7 @@ def bench_pt(args: argparse.Namespace) -> None:
     print("\nequal-error time ratio ours/Cycles (< 1: we are faster)")
     ratios = []
     for r in theirs:
-        t = _time_to_reach(r["relmse"], times, errors)
+        t = time_to_reach(r["relmse"], times, errors)
         ratios.append(t / r["seconds"])
         print(f"  Cycles {r['spp']:5d} spp relMSE {r['relmse']:.4g}: Cycles {r['seconds']:.2f} s, ours {t:.2f} s, "
               f"ratio {ratios[-1]:.3f}")

@@ -41,7 +41,7 @@ def _moments(scene_args, point_suns, points, directions, phases, counts, first, 
 def estimate_inscattered(scene: RenderScene, points: np.ndarray, directions: np.ndarray, phases: np.ndarray,
                          max_bounces: int, seed: int = 0, relative_half_width: float | None = 0.02,
                          pilot_samples: int = 32, max_samples: int = 65536,
-                         point_suns: np.ndarray | None = None) -> InscatterEstimate:
+                         point_suns: np.ndarray | None = None, first_sample: int = 0) -> InscatterEstimate:
     """L_i at world `points` (N, 3) for rays travelling along unit `directions` (N, 3),
     with `phases` (N, PHASE_PARAMS) the phase function at each point, lit by the
     scene's suns or by per-point packed suns `point_suns` (N, S, 7).
@@ -50,6 +50,8 @@ def estimate_inscattered(scene: RenderScene, points: np.ndarray, directions: np.
     times the mean (on the channel mean), clamped to [pilot_samples, max_samples];
     points whose target exceeds max_samples report their wider interval. With
     relative_half_width None every point gets exactly max_samples samples.
+    Samples are numbered from `first_sample`, so repeated calls (one per image
+    sample) draw independent paths.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     directions = np.ascontiguousarray(directions, dtype=np.float64)
@@ -59,20 +61,20 @@ def estimate_inscattered(scene: RenderScene, points: np.ndarray, directions: np.
     if point_suns is None:
         point_suns = np.broadcast_to(scene.suns, (n,) + scene.suns.shape)
     point_suns = np.ascontiguousarray(point_suns, dtype=np.float64)
-    zero = np.zeros(n, dtype=np.int64)
+    first = np.full(n, first_sample, dtype=np.int64)
     if relative_half_width is None:
         counts = np.full(n, max_samples, dtype=np.int64)
-        mean, var = _moments(args, point_suns, points, directions, phases, counts, zero, seed, max_bounces)
+        mean, var = _moments(args, point_suns, points, directions, phases, counts, first, seed, max_bounces)
         return InscatterEstimate(mean, Z_95 * np.sqrt(var / counts[:, None]), counts)
     pilot = np.full(n, pilot_samples, dtype=np.int64)
-    mean, var = _moments(args, point_suns, points, directions, phases, pilot, zero, seed, max_bounces)
+    mean, var = _moments(args, point_suns, points, directions, phases, pilot, first, seed, max_bounces)
     luminance_mean = mean.mean(axis=1)
     luminance_var = var.mean(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         needed = (Z_95 * np.sqrt(luminance_var) / (relative_half_width * luminance_mean)) ** 2
     needed = np.where(np.isfinite(needed), needed, pilot_samples)
     counts = np.clip(np.ceil(needed), pilot_samples, max_samples).astype(np.int64)
-    mean, var = _moments(args, point_suns, points, directions, phases, counts, pilot, seed, max_bounces)
+    mean, var = _moments(args, point_suns, points, directions, phases, counts, first + pilot, seed, max_bounces)
     half_width = Z_95 * np.sqrt(var / counts[:, None])
     return InscatterEstimate(mean, half_width, counts)
 

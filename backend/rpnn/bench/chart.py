@@ -1,0 +1,219 @@
+"""`rpnn bench chart`: error against time for every method on the benchmark scenes.
+
+For each scene (default: the bundled samples/bench/*.json, one per regime, see
+rpnn.bench.scenes): a converged reference by our path tracer (cached in OUT by
+scene content and sample count), then over ladders of samples per pixel our path
+tracer, Cycles (same scene, same machine, same threads) and the RPNN with every
+model (out-of-distribution fallback on) plus the scene's default model (the one `rpnn render` picks) without
+the fallback. Error is relMSE (eps 0.01) and mean HDR-FLIP against the reference.
+
+Times: our renders are sampling wall time in a warm process (kernels compiled,
+scene loaded); Cycles' is `bpy.ops.render.render` (scene sync + sampling, no process
+start). The reference's own noise is estimated from the path tracer's ladder
+(relMSE x spp is constant for an unbiased renderer) and printed, since it is part of
+every measured error.
+
+Summary per scene: each method's error floor (the lowest error it reached) and the
+equal-error speed-up of the default RPNN over our path tracer and over Cycles: the
+time the other method needs for the RPNN's error at its most samples (log-log
+interpolation along its ladder, extrapolated with its last segment beyond it) over
+the RPNN's time. Writes chart.csv, chart.json, chart.md and one PNG per scene.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..commands import set_threads
+from ..compare import hdr_flip, relmse
+from ..cycles.runner import render_with_cycles
+from ..errors import RpnnError
+from ..image_io import read_exr, to_srgb8, write_exr, write_png
+from ..model_io import load_model
+from ..render import render_path_traced
+from ..render_rpnn import MODELS, check_domain, cloud_size_mfp, render_rpnn, select_model
+from ..scene.build import build_render_scene
+from ..scene.format import SceneFile, load_scene_file
+from .common import scene_copy, time_to_reach
+
+BUNDLED = Path(__file__).resolve().parents[3] / "samples" / "bench"
+REFERENCE_SEED = 10_000
+LADDER_SEED = 1
+
+
+def _ladder(text: str, option: str) -> list[int]:
+    try:
+        ladder = sorted({int(v) for v in text.split(",")})
+    except ValueError as exc:
+        raise RpnnError(f"{option} '{text}' is not a list of sample counts", f"e.g. {option} 1,2,4,8") from exc
+    if len(ladder) < 2 or ladder[0] < 1:
+        raise RpnnError(f"{option} needs at least two positive sample counts", f"e.g. {option} 1,2,4,8")
+    return ladder
+
+
+def _reference(scene_file: SceneFile, samples: int, out: Path, name: str) -> tuple[np.ndarray, float]:
+    """The converged reference, reused from OUT when the scene and sample count match."""
+    data = json.loads(scene_file.path.read_text())
+    data.pop("render", None)
+    key = hashlib.sha256(json.dumps([data, samples, REFERENCE_SEED], sort_keys=True).encode()).hexdigest()[:16]
+    path = out / f"{name}_reference_{key}.exr"
+    seconds_path = path.with_suffix(".seconds")
+    if path.exists() and seconds_path.exists():
+        return read_exr(path), float(seconds_path.read_text())
+    result = render_path_traced(build_render_scene(scene_file), samples, REFERENCE_SEED,
+                                scene_file.render.max_bounces)
+    write_exr(path, result.rgba)
+    seconds_path.write_text(f"{result.seconds}\n")
+    write_png(out / f"{name}_reference.png", to_srgb8(result.rgba[..., :3]))
+    return result.rgba, result.seconds
+
+
+def _plot(rows: list[dict], scene: str, title: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=100)
+    labels = list(dict.fromkeys(r["label"] for r in rows if r["scene"] == scene))
+    for ax, metric, name in ((axes[0], "relmse", "relMSE"), (axes[1], "flip", "mean HDR-FLIP")):
+        for label in labels:
+            series = [r for r in rows if r["scene"] == scene and r["label"] == label]
+            style = "--" if "no fallback" in label else "-"
+            ax.loglog([r["seconds"] for r in series], [r[metric] for r in series], style, marker="o",
+                      markersize=3, label=label)
+        ax.set_xlabel("seconds (2 CPU threads)")
+        ax.set_ylabel(f"{name} vs converged reference")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _speedup(rpnn_row: dict, rows: list[dict], metric: str) -> float:
+    times = np.array([r["seconds"] for r in rows])
+    errors = np.array([r[metric] for r in rows])
+    return time_to_reach(rpnn_row[metric], times, errors) / rpnn_row["seconds"]
+
+
+def bench_chart(args: argparse.Namespace) -> None:
+    set_threads(args.threads)
+    scenes = args.scenes or sorted(BUNDLED.glob("*.json"))
+    if not scenes:
+        raise RpnnError(f"no benchmark scenes in '{BUNDLED}'", "pass --scenes, or run samples/make_samples.py")
+    pt_ladder = _ladder(args.pt_ladder, "--pt-ladder")
+    cycles_ladder = _ladder(args.cycles_ladder, "--cycles-ladder")
+    rpnn_ladder = _ladder(args.rpnn_ladder, "--rpnn-ladder")
+    model_paths = [Path(p) for p in (args.models or sorted(MODELS.glob("rpnn-*.safetensors")))]
+    models = {p.stem: load_model(p) for p in model_paths}
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict] = []
+    summary: dict = {"threads": args.threads, "reference_samples": args.reference_samples, "scenes": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for scene_path in scenes:
+            name = Path(scene_path).stem
+            scene_file = load_scene_file(scene_copy(Path(scene_path), args.resolution, Path(tmp), f"{name}.json"))
+            scene = build_render_scene(scene_file)
+            max_bounces = scene_file.render.max_bounces
+            title = f"{name}: {scene_file.volumes[0].name.split(': ', 1)[-1]} ({scene_file.camera.width}x" \
+                    f"{scene_file.camera.height})"
+            print(title, flush=True)
+            render_path_traced(scene, 1, 0, max_bounces)  # compile and warm up
+            reference, reference_seconds = _reference(scene_file, args.reference_samples, out, name)
+
+            def record(label: str, method: str, spp: int, seconds: float, image: np.ndarray, **extra) -> dict:
+                row = dict(scene=name, label=label, method=method, spp=spp, seconds=seconds,
+                           relmse=relmse(image, reference), flip=hdr_flip(image, reference), **extra)
+                rows.append(row)
+                print(f"  {label:<34} {spp:5d} spp {seconds:8.2f} s  relMSE {row['relmse']:.4g}  "
+                      f"FLIP {row['flip']:.4f}", flush=True)
+                return row
+
+            pt_rows = [record("path tracer", "path_trace", spp, r.seconds, r.rgba)
+                       for spp in pt_ladder for r in [render_path_traced(scene, spp, LADDER_SEED, max_bounces)]]
+            cycles_rows = []
+            if not args.no_cycles:
+                for spp in cycles_ladder:
+                    exr = Path(tmp) / f"{name}_cycles_{spp}.exr"
+                    run = render_with_cycles(scene_file, exr, spp, max_bounces, args.threads, seed=LADDER_SEED)
+                    cycles_rows.append(record("Cycles", "cycles", spp, run.seconds, read_exr(exr)))
+            default = select_model(cloud_size_mfp(scene)).stem if args.models is None else model_paths[0].stem
+            series = [(f"RPNN {stem}", stem, 4) for stem in models]
+            series.append(("RPNN default, no fallback", default, 0))
+            rpnn_rows: dict[str, list[dict]] = {}
+            warnings = check_domain(models[default], scene_file, scene)
+            for label, stem, fallback_paths in series:
+                model = models[stem]
+                check_domain(model, scene_file, scene)
+                render_rpnn(scene, model, 1, 0, fallback_paths=fallback_paths)  # warm up
+                rpnn_rows[label] = []
+                for spp in rpnn_ladder:
+                    result = render_rpnn(scene, model, spp, LADDER_SEED, fallback_paths=fallback_paths)
+                    hits = float(result.rgba[..., 3].sum())
+                    fraction = float(result.fallback.sum()) / hits if hits > 0 else 0.0
+                    rpnn_rows[label].append(record(label, "rpnn", spp, result.seconds, result.rgba, model=stem,
+                                                   fallback_fraction=fraction))
+                if stem == default and fallback_paths:
+                    write_png(out / f"{name}_rpnn.png", to_srgb8(result.rgba[..., :3]))
+                    write_exr(out / f"{name}_rpnn.exr", result.rgba, {"fallback": result.fallback})
+            _plot(rows, name, title, out / f"{name}.png")
+            reference_noise = float(np.mean([r["relmse"] * r["spp"] for r in pt_rows[-2:]])) / args.reference_samples
+            best = rpnn_rows[f"RPNN {default}"][-1]
+            entry = {
+                "scene": name, "title": title, "default_model": default, "warnings": warnings,
+                "reference_seconds": reference_seconds, "reference_noise_relmse": reference_noise,
+                "rpnn_seconds": best["seconds"], "rpnn_spp": best["spp"], "rpnn_relmse": best["relmse"],
+                "rpnn_flip": best["flip"], "fallback_fraction": best["fallback_fraction"],
+                "speedup_vs_path_tracer": {m: _speedup(best, pt_rows, m) for m in ("relmse", "flip")},
+                "speedup_vs_cycles": ({m: _speedup(best, cycles_rows, m) for m in ("relmse", "flip")}
+                                      if cycles_rows else None),
+                "error_floor": {label: {"relmse": min(r["relmse"] for r in group), "flip": min(r["flip"] for r in group)}
+                                for label, group in [("path tracer", pt_rows), ("Cycles", cycles_rows),
+                                                     *rpnn_rows.items()] if group},
+            }
+            summary["scenes"].append(entry)
+    with open(out / "chart.csv", "w", newline="") as f:
+        fields = list(dict.fromkeys(k for r in rows for k in r))
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    (out / "chart.json").write_text(json.dumps(summary, indent=2) + "\n")
+    table = summary_table(summary)
+    (out / "chart.md").write_text(table)
+    print("\n" + table, flush=True)
+
+
+def summary_table(summary: dict) -> str:
+    """Markdown: per scene the default RPNN's error, fallback and speed-ups, and every
+    method's relMSE floor."""
+    def ratio(value: float | None) -> str:
+        return "—" if value is None else f"{value:.0f}×" if value >= 10 else f"{value:.1f}×"
+
+    lines = ["| scene | RPNN model | RPNN relMSE / FLIP | fallback | speed-up vs our PT (relMSE / FLIP) | "
+             "speed-up vs Cycles (relMSE / FLIP) | reference noise |",
+             "|---|---|---|---:|---|---|---:|"]
+    for s in summary["scenes"]:
+        pt, cy = s["speedup_vs_path_tracer"], s["speedup_vs_cycles"]
+        lines.append(f"| {s['scene']} | {s['default_model']} ({s['rpnn_spp']} spp, {s['rpnn_seconds']:.1f} s) | "
+                     f"{s['rpnn_relmse']:.4f} / {s['rpnn_flip']:.3f} | {s['fallback_fraction']:.1%} | "
+                     f"{ratio(pt['relmse'])} / {ratio(pt['flip'])} | "
+                     f"{ratio(cy and cy['relmse'])} / {ratio(cy and cy['flip'])} | {s['reference_noise_relmse']:.1g} |")
+    labels = list(dict.fromkeys(label for s in summary["scenes"] for label in s["error_floor"]))
+    lines += ["", "Error floor (lowest relMSE / FLIP reached on the ladder):", "",
+              "| method | " + " | ".join(s["scene"] for s in summary["scenes"]) + " |",
+              "|---|" + "---|" * len(summary["scenes"])]
+    for label in labels:
+        cells = [f"{s['error_floor'][label]['relmse']:.4f} / {s['error_floor'][label]['flip']:.3f}"
+                 if label in s["error_floor"] else "—" for s in summary["scenes"]]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

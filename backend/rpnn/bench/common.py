@@ -1,0 +1,42 @@
+"""Helpers shared by the benchmarks: scene copies at another resolution, equal-error times."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def time_to_reach(error: float, times: np.ndarray, errors: np.ndarray) -> float:
+    """Time at which an error curve (times, errors) reaches `error`, interpolating log t
+    against log e (extrapolating with the end segments)."""
+    log_t = np.log(times)
+    log_e = np.log(errors)
+    order = np.argsort(log_e)
+    log_t, log_e = log_t[order], log_e[order]
+    target = math.log(error)
+    if target <= log_e[0]:
+        i = 0
+    elif target >= log_e[-1]:
+        i = len(log_e) - 2
+    else:
+        i = int(np.searchsorted(log_e, target)) - 1
+    slope = (log_t[i + 1] - log_t[i]) / (log_e[i + 1] - log_e[i])
+    return float(math.exp(log_t[i] + slope * (target - log_e[i])))
+
+
+def scene_copy(scene_path: Path, width: int | None, folder: Path, name: str = "scene.json") -> Path:
+    """A copy of a scene file in `folder` with absolute VDB paths, optionally at another
+    width (the height keeps the aspect)."""
+    data = json.loads(scene_path.read_text())
+    for volume in data["volumes"]:
+        vdb = Path(volume["vdb"])
+        volume["vdb"] = str(vdb if vdb.is_absolute() else (scene_path.parent / vdb).resolve())
+    if width is not None:
+        w, h = data["camera"]["resolution"]
+        data["camera"]["resolution"] = [width, max(1, round(h * width / w))]
+    path = folder / name
+    path.write_text(json.dumps(data))
+    return path

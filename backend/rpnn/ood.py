@@ -1,0 +1,88 @@
+"""Out-of-distribution detection for RPNN descriptors.
+
+The network is only trustworthy near the descriptors it was trained on. A model
+carries a compact description of that distribution: the mean and the leading
+principal components of its training descriptors (all levels flattened). A
+descriptor's novelty score is
+
+    score = sum_i z_i^2 / lambda_i  +  |r|^2 / mean training |r|^2
+
+with z its coordinates along the components (variances lambda_i) and r the part the
+components do not explain: the Mahalanobis distance inside the training subspace
+plus the normalised reconstruction error outside it (classic PCA novelty detection).
+Descriptors scoring above `threshold`, a high quantile of held-out training scores,
+are out of distribution; the RPNN renderer path-traces those samples instead.
+
+What it catches, measured on the shipped K = 7 model (docs/rpnn.md): grids with
+values above 1 (densities the training never saw), clouds far larger than the
+training sizes, and some sharp-edged shapes; under 0.1% of validation descriptors
+(disjoint clouds) are flagged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+COMPONENTS = 16
+THRESHOLD_QUANTILE = 0.999
+FIT_POINTS = 60_000  # descriptors used for the components; as many again set the threshold
+
+
+@dataclass
+class DescriptorDistribution:
+    mean: torch.Tensor  # (D,) mean flattened descriptor
+    basis: torch.Tensor  # (D, P) principal directions
+    variance: torch.Tensor  # (P,) variance along each direction
+    residual_scale: torch.Tensor  # () mean squared residual of training descriptors
+    threshold: torch.Tensor  # () score above which a descriptor is out of distribution
+
+    PREFIX = "ood."
+
+    def score(self, densities: torch.Tensor) -> torch.Tensor:
+        """(N,) novelty scores of descriptors (N, levels, 225)."""
+        centred = densities.reshape(len(densities), -1).to(self.mean.dtype) - self.mean
+        coordinates = centred @ self.basis
+        residual = centred - coordinates @ self.basis.T
+        return (coordinates ** 2 / self.variance).sum(dim=1) + (residual ** 2).sum(dim=1) / self.residual_scale
+
+    def outside(self, densities: torch.Tensor) -> torch.Tensor:
+        """(N,) True where a descriptor is out of the training distribution."""
+        return self.score(densities) > self.threshold
+
+    def to(self, device: torch.device | str) -> DescriptorDistribution:
+        return DescriptorDistribution(*(t.to(device) for t in self.tensors().values()))
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {self.PREFIX + name: getattr(self, name) for name in
+                ("mean", "basis", "variance", "residual_scale", "threshold")}
+
+    @classmethod
+    def from_tensors(cls, tensors: dict[str, torch.Tensor]) -> DescriptorDistribution:
+        return cls(*(tensors[cls.PREFIX + name] for name in
+                     ("mean", "basis", "variance", "residual_scale", "threshold")))
+
+
+def fit_distribution(densities: torch.Tensor, components: int = COMPONENTS,
+                     quantile: float = THRESHOLD_QUANTILE, seed: int = 0) -> DescriptorDistribution:
+    """Fit on training descriptors (N, levels, 225): components from one random half
+    (at most FIT_POINTS), the threshold from the other half, so it is a quantile of
+    scores the fit has not seen."""
+    flat = densities.reshape(len(densities), -1).float()
+    if len(flat) < 8:
+        raise ValueError(f"{len(flat)} descriptors are too few to fit a distribution (8 or more)")
+    order = torch.randperm(len(flat), generator=torch.Generator().manual_seed(seed))
+    half = min(len(flat) // 2, FIT_POINTS)
+    fit, held_out = flat[order[:half]], flat[order[half:2 * half]]
+    mean = fit.mean(dim=0)
+    _, singular, directions = torch.linalg.svd(fit - mean, full_matrices=False)
+    components = min(components, len(fit) - 1)  # centring removes one dimension
+    variance = (singular[:components] ** 2 / (len(fit) - 1)).clamp_min(1e-12)
+    basis = directions[:components].T.contiguous()
+    centred = fit - mean
+    residual = centred - (centred @ basis) @ basis.T
+    residual_scale = (residual ** 2).sum(dim=1).mean().clamp_min(1e-12)
+    distribution = DescriptorDistribution(mean, basis, variance, residual_scale, torch.tensor(0.0))
+    distribution.threshold = torch.quantile(distribution.score(held_out), quantile)
+    return distribution

@@ -1,0 +1,96 @@
+"""The benchmark scenes and `rpnn bench chart` (tiny settings: the chart's machinery,
+not its numbers)."""
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rpnn.bench.chart import BUNDLED
+from rpnn.bench.flicker import frame_scene, temporal_noise
+from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
+from rpnn.cli import main
+from rpnn.render_rpnn import MODELS
+from rpnn.scene.format import load_scene_file
+from rpnn.volume.vdb import read_float_grid
+
+
+def test_bundled_benchmark_scenes_are_what_the_generator_writes(tmp_path):
+    written = write_benchmark_scenes(tmp_path)
+    assert sorted(p.name for p in written) == sorted(p.name for p in BUNDLED.glob("*.json"))
+    for path in written:
+        assert json.loads(path.read_text()) == json.loads((BUNDLED / path.name).read_text())
+        load_scene_file(BUNDLED / path.name)  # valid
+    for grid in ("cumulus", "box"):
+        fresh = read_float_grid(tmp_path / f"{grid}.vdb", "density")
+        bundled = read_float_grid(BUNDLED / f"{grid}.vdb", "density")
+        np.testing.assert_allclose(fresh.values, bundled.values, atol=0.01)  # torch upsampling is not bit-exact
+
+
+def test_the_dense_scene_has_optical_depth_above_200():
+    grid, size_mfp, _, _ = SCENES["dense"]
+    values = read_float_grid(BUNDLED / f"{grid}.vdb", "density").values
+    assert max_optical_depth(values, size_mfp / 2.0) >= 200
+
+
+def test_chart_end_to_end(tmp_path, capsys):
+    out = tmp_path / "chart"
+    args = ["bench", "chart", "--scenes", str(BUNDLED / "medium.json"), "--resolution", "12",
+            "--reference-samples", "64", "--pt-ladder", "1,4", "--cycles-ladder", "1,2", "--rpnn-ladder", "1,2",
+            "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--threads", "2", "--out", str(out)]
+    assert main(args) == 0
+    with open(out / "chart.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["label"] for r in rows} == {"path tracer", "Cycles", "RPNN rpnn-k5-w64", "RPNN default, no fallback"}
+    assert all(float(r["relmse"]) > 0 and 0 < float(r["flip"]) < 1 for r in rows)
+    summary = json.loads((out / "chart.json").read_text())["scenes"][0]
+    assert summary["default_model"] == "rpnn-k5-w64"
+    for key in ("speedup_vs_path_tracer", "speedup_vs_cycles"):
+        assert all(math.isfinite(v) and v > 0 for v in summary[key].values())
+    assert set(summary["error_floor"]) == {r["label"] for r in rows}
+    assert (out / "medium.png").read_bytes()[:4] == b"\x89PNG"
+    assert "| medium |" in (out / "chart.md").read_text()
+    # The converged reference is cached by scene and sample count.
+    reference = next(out.glob("medium_reference_*.exr"))
+    stamp = reference.stat().st_mtime_ns
+    assert main(args) == 0
+    assert reference.stat().st_mtime_ns == stamp
+
+
+def test_temporal_noise_measures_per_frame_noise_not_smooth_motion():
+    rng = np.random.default_rng(0)
+    t = np.linspace(0.0, 1.0, 9)[:, None, None, None]
+    smooth = np.broadcast_to(0.5 + 0.3 * t, (9, 8, 8, 3))  # linear change: second differences vanish
+    assert temporal_noise(smooth) < 1e-12
+    noisy = smooth + rng.normal(0.0, 0.05, smooth.shape)
+    expected = np.mean(0.05 ** 2 / (smooth ** 2 + 0.01))
+    assert temporal_noise(noisy) == pytest.approx(expected, rel=0.15)
+
+
+def test_frames_turn_the_sun_or_the_camera():
+    data = json.loads((BUNDLED / "medium.json").read_text())
+    sun = frame_scene(data, "sun", 3, 30.0)
+    assert sun["camera"] == data["camera"]
+    turned = np.asarray(sun["suns"][0]["direction"])
+    original = np.asarray(data["suns"][0]["direction"])
+    assert turned[2] == pytest.approx(original[2])
+    assert math.degrees(math.atan2(turned[1], turned[0]) - math.atan2(original[1], original[0])) % 360 == \
+        pytest.approx(90.0)
+    camera = frame_scene(data, "camera", 1, 90.0)
+    assert camera["suns"] == data["suns"]
+    np.testing.assert_allclose(np.asarray(camera["camera"]["camera_to_world"])[:3, 3], [3.0, 0.0, 0.0], atol=1e-12)
+
+
+def test_flicker_bench_end_to_end(tmp_path):
+    out = tmp_path / "flicker"
+    assert main(["bench", "flicker", "--resolution", "12", "--frames", "3", "--rpnn-samples", "2",
+                 "--calibration-samples", "2", "--reference-samples", "8", "--threads", "2", "--out", str(out)]) == 0
+    summary = json.loads((out / "flicker.json").read_text())
+    for sequence in ("sun", "camera"):
+        entry = summary["sequences"][sequence]
+        assert entry["RPNN"]["temporal_noise"] > 0 and entry["path_tracer_over_rpnn"] > 0
+    with open(out / "flicker.csv") as f:
+        assert len(list(csv.DictReader(f))) == 2 * 3 * 3  # sequences x frames x methods
