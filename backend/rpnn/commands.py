@@ -9,7 +9,6 @@ import time
 
 from .errors import RpnnError
 from .progress import progress_reporter
-from .render import RenderResult
 
 
 def set_threads(threads: int | None) -> None:
@@ -19,13 +18,6 @@ def set_threads(threads: int | None) -> None:
 
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
         torch.set_num_threads(threads)
-
-
-def fallback_fraction(result: RenderResult) -> float:
-    """Fraction of the camera samples that hit the cloud which the RPNN path-traced
-    (alpha is the fraction of samples that hit)."""
-    hits = float(result.rgba[..., 3].sum())
-    return float(result.fallback.sum()) / hits if result.fallback is not None and hits > 0 else 0.0
 
 
 def render_command(args: argparse.Namespace) -> None:
@@ -49,7 +41,7 @@ def render_command(args: argparse.Namespace) -> None:
     started = time.perf_counter()
     scene = build_render_scene(scene_file)
     if method == "rpnn":
-        from .render_rpnn import load_for_scene, render_rpnn
+        from .render_rpnn import fallback_warnings, load_for_scene, render_rpnn
 
         model, model_path, warnings = load_for_scene(args.model, scene_file, scene)
         print(f"rpnn: model {model_path.name} ({model.descriptor.levels} levels, "
@@ -62,9 +54,10 @@ def render_command(args: argparse.Namespace) -> None:
             print(f"rpnn: warning: {model_path.name} has no descriptor distribution, so no sample can fall back "
                   "to path tracing; add one with `rpnn calibrate`", file=sys.stderr, flush=True)
         elif args.fallback_paths > 0:
-            fraction = fallback_fraction(result)
-            print(f"rpnn: fallback: {fraction:.2%} of the samples that hit the cloud were outside the model's training "
-                  f"distribution and path-traced (EXR channel 'fallback')", file=sys.stderr, flush=True)
+            print(f"rpnn: fallback: {result.fallback_fraction:.2%} of the samples that hit the cloud were outside the "
+                  "model's training distribution and path-traced (EXR channel 'fallback')", file=sys.stderr, flush=True)
+            for warning in fallback_warnings(result):
+                print(f"rpnn: warning: {warning}", file=sys.stderr, flush=True)
     else:
         with progress_reporter(args.progress, "path tracing", samples, "spp") as progress:
             result = render_path_traced(scene, samples, seed, max_bounces, progress)
@@ -74,7 +67,7 @@ def render_command(args: argparse.Namespace) -> None:
     print(json.dumps({"output": str(args.output), "method": method, "samples": samples, "render_seconds": round(result.seconds, 3),
                       "total_seconds": round(time.perf_counter() - started, 3),
                       "paths_per_second": round(result.paths / max(result.seconds, 1e-9)),
-                      **({"fallback_fraction": round(fallback_fraction(result), 6)} if result.fallback is not None
+                      **({"fallback_fraction": round(result.fallback_fraction, 6)} if result.fallback is not None
                          else {})}))
 
 

@@ -22,6 +22,13 @@ class RenderResult:
     paths: int  # camera paths traced
     fallback: np.ndarray | None = None  # RPNN only: (H, W) fraction of samples path-traced (out of distribution)
 
+    @property
+    def fallback_fraction(self) -> float:
+        """Fraction of the camera samples that hit a volume which the RPNN path-traced
+        (alpha is the fraction of samples that hit)."""
+        hits = float(self.rgba[..., 3].sum())
+        return float(self.fallback.sum()) / hits if self.fallback is not None and hits > 0 else 0.0
+
 
 def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces: int,
                        progress: Progress | None = None, batch: int = 1) -> RenderResult:

@@ -175,6 +175,20 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
                         fallback=(fell_back / samples).astype(np.float32))
 
 
+FALLBACK_WARNING = 0.05  # fraction of cloud samples path-traced above which the user is told
+
+
+def fallback_warnings(result: RenderResult) -> list[str]:
+    """Warnings about a finished RPNN render: many samples outside the training
+    distribution make the image a noisy path-traced one there."""
+    fraction = result.fallback_fraction
+    if fraction <= FALLBACK_WARNING:
+        return []
+    return [f"{fraction:.0%} of the samples that hit the cloud were outside the model's training distribution and "
+            "were path-traced: expect path-tracing noise there (EXR channel 'fallback' shows where); more samples "
+            "reduce it, --method path_trace may be the better choice"]
+
+
 def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene
                    ) -> tuple[ModelFile, Path, list[str]]:
     """The given model, or the shipped one the scene needs; with the domain warnings."""

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
+from rpnn.bench.scenes import hard_edged_box
 from rpnn.render import render_path_traced
-from rpnn.render_rpnn import load_for_scene, render_rpnn
+from rpnn.render_rpnn import fallback_warnings, load_for_scene, render_rpnn
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.volume.procedural import CloudShape, cumulus
@@ -20,22 +21,35 @@ CASES = {
                                        None),
     "camera inside the cloud": (dict(density=40.0, suns=SUN,
                                      camera=perspective_camera((0, 0, -0.2), (12, 9))), None),
+    # The camera looks along +Y: a sun travelling along +Y shines from behind it (gamma = pi).
+    "sun behind the camera": (dict(density=40.0, suns=[{"direction": [0, 1, 0], "irradiance": [3.0] * 3}]), None),
+    "hard-edged box": (dict(density=40.0, suns=SUN, grid="box"), None),
+    "grid values above 1": (dict(density=40.0 / 4.0, suns=SUN, grid="scaled"), "training distribution"),
+    "very large grid": (dict(density=40.0, suns=SUN, grid="large"), None),
+}
+GRIDS = {
+    "cloud": lambda: cumulus(CloudShape(resolution=24, noise_octaves=2), seed=2),
+    "box": lambda: hard_edged_box(24),
+    "scaled": lambda: 4.0 * cumulus(CloudShape(resolution=24, noise_octaves=2), seed=2),
+    "large": lambda: cumulus(CloudShape(resolution=256, noise_octaves=2, blobs=6), seed=2),
 }
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_both_renderers_stay_finite(tmp_path, name):
     settings, warning = CASES[name]
-    values = cumulus(CloudShape(resolution=24, noise_octaves=2), seed=2)
     kwargs = dict(albedo=(0.99,) * 3, phase={"type": "henyey_greenstein", "g": 0.857},
                   camera=perspective_camera((0, -4, 0), (12, 9)))
     kwargs.update(settings)
+    values = GRIDS[kwargs.pop("grid", "cloud")]()
     scene_file = load_scene_file(write_scene(tmp_path, scene_dict(str(write_grid(tmp_path, values)),
-                                                                 box_matrix(2.0, 24), **kwargs)))
+                                                                 box_matrix(2.0, len(values)), **kwargs)))
     scene = build_render_scene(scene_file)
     path_traced = render_path_traced(scene, 4, 0, 256).rgba
     model, _, warnings = load_for_scene(None, scene_file, scene)
-    rpnn = render_rpnn(scene, model, 2, 0).rgba
+    result = render_rpnn(scene, model, 2, 0)
+    rpnn = result.rgba
+    warnings += fallback_warnings(result)
     assert np.isfinite(path_traced).all() and np.isfinite(rpnn).all()
     assert (path_traced >= 0).all() and (rpnn >= 0).all()
     if warning is None:

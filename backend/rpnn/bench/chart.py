@@ -159,10 +159,8 @@ def bench_chart(args: argparse.Namespace) -> None:
                 rpnn_rows[label] = []
                 for spp in rpnn_ladder:
                     result = render_rpnn(scene, model, spp, LADDER_SEED, fallback_paths=fallback_paths)
-                    hits = float(result.rgba[..., 3].sum())
-                    fraction = float(result.fallback.sum()) / hits if hits > 0 else 0.0
                     rpnn_rows[label].append(record(label, "rpnn", spp, result.seconds, result.rgba, model=stem,
-                                                   fallback_fraction=fraction))
+                                                   fallback_fraction=result.fallback_fraction))
                 if stem == default and fallback_paths:
                     write_png(out / f"{name}_rpnn.png", to_srgb8(result.rgba[..., :3]))
                     write_exr(out / f"{name}_rpnn.exr", result.rgba, {"fallback": result.fallback})
