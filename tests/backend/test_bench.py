@@ -51,7 +51,7 @@ def test_chart_end_to_end(tmp_path, capsys):
     for key in ("speedup_vs_path_tracer", "speedup_vs_cycles"):
         assert all(math.isfinite(v) and v > 0 for v in summary[key].values())
     assert set(summary["error_floor"]) == {r["label"] for r in rows}
-    assert (out / "medium.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "medium.png").read_bytes()[:4] == b"\x89PNG" and (out / "chart.png").read_bytes()[:4] == b"\x89PNG"
     assert "| medium |" in (out / "chart.md").read_text()
     # The converged reference is cached by scene and sample count.
     reference = next(out.glob("medium_reference_*.exr"))

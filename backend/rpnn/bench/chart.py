@@ -17,7 +17,8 @@ Summary per scene: each method's error floor (the lowest error it reached) and t
 equal-error speed-up of the default RPNN over our path tracer and over Cycles: the
 time the other method needs for the RPNN's error at its most samples (log-log
 interpolation along its ladder, extrapolated with its last segment beyond it) over
-the RPNN's time. Writes chart.csv, chart.json, chart.md and one PNG per scene.
+the RPNN's time. Writes chart.csv, chart.json, chart.md, one PNG per scene and
+chart.png with every scene's relMSE panel.
 """
 
 from __future__ import annotations
@@ -95,6 +96,35 @@ def _plot(rows: list[dict], scene: str, title: str, path: Path) -> None:
     axes[0].legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _plot_overview(rows: list[dict], scenes: list[str], path: Path) -> None:
+    """relMSE against seconds for every scene in one figure (the README's chart)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    columns = min(3, len(scenes))
+    lines = -(-len(scenes) // columns)
+    fig, axes = plt.subplots(lines, columns, figsize=(4.2 * columns, 3.4 * lines), dpi=100, squeeze=False)
+    for ax, scene in zip(axes.flat, scenes):
+        labels = list(dict.fromkeys(r["label"] for r in rows if r["scene"] == scene))
+        for label in labels:
+            series = [r for r in rows if r["scene"] == scene and r["label"] == label]
+            ax.loglog([r["seconds"] for r in series], [r["relmse"] for r in series],
+                      "--" if "no fallback" in label else "-", marker="o", markersize=2, label=label)
+        ax.set_title(scene, fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.set_xlabel("seconds", fontsize=8)
+        ax.set_ylabel("relMSE", fontsize=8)
+    for ax in list(axes.flat)[len(scenes):]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     fig.savefig(path)
     plt.close(fig)
 
@@ -186,6 +216,7 @@ def bench_chart(args: argparse.Namespace) -> None:
         writer.writeheader()
         writer.writerows(rows)
     (out / "chart.json").write_text(json.dumps(summary, indent=2) + "\n")
+    _plot_overview(rows, [s["scene"] for s in summary["scenes"]], out / "chart.png")
     table = summary_table(summary)
     (out / "chart.md").write_text(table)
     print("\n" + table, flush=True)
