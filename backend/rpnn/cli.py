@@ -137,8 +137,8 @@ def _parser() -> argparse.ArgumentParser:
     chart.add_argument("--resolution", type=_positive_int, help="override the image width (height keeps the aspect)")
     chart.add_argument("--reference-samples", type=_positive_int, default=8192)
     chart.add_argument("--pt-ladder", default="1,4,16,64,256,1024", help="path tracer samples per pixel")
-    chart.add_argument("--cycles-ladder", default="1,4,16,64,256", help="Cycles samples per pixel")
-    chart.add_argument("--rpnn-ladder", default="1,2,4,8,16,32", help="RPNN samples per pixel")
+    chart.add_argument("--cycles-ladder", default="1,4,16,64,256,1024", help="Cycles samples per pixel")
+    chart.add_argument("--rpnn-ladder", default="1,2,4,8,16,32,64,128", help="RPNN samples per pixel")
     chart.add_argument("--no-cycles", action="store_true", help="leave Cycles out (no bpy / Blender available)")
     chart.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1)
     chart.add_argument("--out", type=Path, default=Path("bench-out/chart"),

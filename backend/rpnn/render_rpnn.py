@@ -87,6 +87,18 @@ def _require_one_volume(scene: RenderScene) -> None:
                         "join the volumes into one grid, or render with --method path_trace")
 
 
+BACKLIT_DEGREES = 45.0
+
+
+def backlit_suns(scene: RenderScene) -> list[int]:
+    """Indices of suns within BACKLIT_DEGREES of the camera's view axis (the camera
+    looks along its local -Z), i.e. shining from behind the cloud toward the camera."""
+    forward = -np.asarray(scene.camera.camera_to_world, dtype=np.float64)[:3, 2]
+    forward /= np.linalg.norm(forward)
+    cos_limit = math.cos(math.radians(BACKLIT_DEGREES))
+    return [i for i, sun in enumerate(scene.suns) if float(np.dot(forward, sun[0:3])) > cos_limit]
+
+
 def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) -> list[str]:
     """Refuse what the model cannot render; return warnings for what it renders less well."""
     warnings = []
@@ -109,6 +121,10 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
     if not size_lo <= size_mfp <= size_hi:
         warnings.append(f"the cloud spans {size_mfp:.0f} mean free paths, outside the {size_lo:.0f}-{size_hi:.0f} "
                         "seen in training: expect larger errors")
+    if scene.camera is not None and backlit_suns(scene):
+        warnings.append(f"the sun is within {BACKLIT_DEGREES:.0f} degrees of the view axis behind the cloud "
+                        "(backlit): RPNN errors measured about 3x those of a side-lit cloud (rpnn bench chart, "
+                        "backlit scene); compare with --method path_trace")
     if np.max(scene.sky) > 0.0:
         warnings.append("sky light scattered inside the cloud is not predicted by the RPNN (only the sun's); "
                         "the sky is seen only where camera rays escape")

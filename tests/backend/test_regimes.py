@@ -18,7 +18,7 @@ CASES = {
     "zero density": (dict(density=0.0, suns=SUN), "mean free paths"),
     "sun below the cloud": (dict(density=40.0, suns=[{"direction": [0, 0, 1], "irradiance": [3.0] * 3}]), None),
     "sun along the view (gamma = 0)": (dict(density=40.0, suns=[{"direction": [0, -1, 0], "irradiance": [3.0] * 3}]),
-                                       None),
+                                       "backlit"),
     "camera inside the cloud": (dict(density=40.0, suns=SUN,
                                      camera=perspective_camera((0, 0, -0.2), (12, 9))), None),
     # The camera looks along +Y: a sun travelling along +Y shines from behind it (gamma = pi).

@@ -103,3 +103,13 @@ def test_two_volumes_are_refused(tmp_path):
     scene_file = load_scene_file(write_scene(tmp_path, data))
     with pytest.raises(RpnnError, match="supports one"):
         load_for_scene(None, scene_file, build_render_scene(scene_file))
+
+
+@pytest.mark.parametrize("degrees, backlit", [(30.0, True), (60.0, False), (150.0, False)])
+def test_backlit_suns_warn(tmp_path, degrees, backlit):
+    # The camera looks along +Y; the sun sits `degrees` off that axis (behind the cloud when small).
+    toward_sun = [0.0, np.cos(np.radians(degrees)), np.sin(np.radians(degrees))]
+    sun = {"direction": [-c for c in toward_sun], "irradiance": [3.0] * 3, "angle": 0.0}
+    scene_file, scene = _scene(tmp_path, suns=[SUN, sun])
+    warnings = check_domain(_constant_model(0.0), scene_file, scene)
+    assert any("backlit" in w for w in warnings) == backlit

@@ -13,7 +13,8 @@ start). The reference's own noise is estimated from the path tracer's ladder
 (relMSE x spp is constant for an unbiased renderer) and printed, since it is part of
 every measured error.
 
-Summary per scene: each method's error floor (the lowest error it reached) and the
+Summary per scene: each method's lowest error on its ladder (the RPNN's floor where
+its curve flattens; unbiased renderers only stop where the ladder does) and the
 equal-error speed-up of the default RPNN over our path tracer and over Cycles: the
 time the other method needs for the RPNN's error at its most samples (log-log
 interpolation along its ladder, extrapolated with its last segment beyond it) over
@@ -238,7 +239,9 @@ def summary_table(summary: dict) -> str:
                      f"{ratio(pt['relmse'])} / {ratio(pt['flip'])} | "
                      f"{ratio(cy and cy['relmse'])} / {ratio(cy and cy['flip'])} | {s['reference_noise_relmse']:.1g} |")
     labels = list(dict.fromkeys(label for s in summary["scenes"] for label in s["error_floor"]))
-    lines += ["", "Error floor (lowest relMSE / FLIP reached on the ladder):", "",
+    lines += ["", "Lowest relMSE / FLIP reached on the ladder (the RPNN's error floor where its curve flattens; "
+              "the unbiased path tracer and Cycles keep falling with time, so theirs is where the ladder "
+              "stopped):", "",
               "| method | " + " | ".join(s["scene"] for s in summary["scenes"]) + " |",
               "|---|" + "---|" * len(summary["scenes"])]
     for label in labels:
