@@ -46,6 +46,9 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--fallback-paths", type=_non_negative_int, default=4,
                         help="RPNN: path-traced L_i paths for each sample whose descriptor is outside the model's "
                              "training distribution (0: no fallback)")
+    render.add_argument("--direct-samples", type=_positive_int, default=8,
+                        help="RPNN: single-scattering samples per network sample (cheap; they carry the direct "
+                             "sun's noise)")
     render.add_argument("--samples", type=_positive_int, help="override samples per pixel")
     render.add_argument("--seed", type=int, help="override the random seed")
     render.add_argument("--max-bounces", type=int, help="override the maximum number of scattering bounces")

@@ -20,14 +20,8 @@ class RenderResult:
     rgba: np.ndarray  # (H, W, 4) float32: mean radiance and alpha
     seconds: float  # wall time of the sample passes
     paths: int  # camera paths traced
-    fallback: np.ndarray | None = None  # RPNN only: (H, W) fraction of samples path-traced (out of distribution)
-
-    @property
-    def fallback_fraction(self) -> float:
-        """Fraction of the camera samples that hit a volume which the RPNN path-traced
-        (alpha is the fraction of samples that hit)."""
-        hits = float(self.rgba[..., 3].sum())
-        return float(self.fallback.sum()) / hits if self.fallback is not None and hits > 0 else 0.0
+    fallback: np.ndarray | None = None  # RPNN only: (H, W) fraction of network samples path-traced instead
+    fallback_fraction: float = 0.0  # RPNN only: of the network samples that hit a volume, the fraction path-traced
 
 
 def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces: int,

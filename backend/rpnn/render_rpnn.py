@@ -1,24 +1,34 @@
 """The RPNN renderer (Kallweit et al. 2017, sec. 6).
 
-Per pixel sample: a delta-tracked collision x along the camera ray; there the
-radiance toward the camera is albedo x (direct sun + sum over suns of the network's
-L_i x that sun's irradiance): the direct part stays Monte Carlo (ratio-tracked shadow
-ray, shared with the path tracer), only the multiple scattering is predicted. L_i
-is linear in irradiance, so each sun gets its own descriptor (the stencil points
-toward that sun) and prediction at unit irradiance. A ray that escapes sees the sky.
+The image is albedo x (direct sun + sum over suns of the network's L_i x that sun's
+irradiance) at delta-tracked collisions along camera rays, plus the sky where they
+escape. The two terms are expectations over the same collision distribution, so
+they are estimated with different sample counts:
+
+- direct sun + sky: the path tracer's own estimator cut after the first scatter
+  vertex (max_bounces = 0: ratio-tracked shadow ray to every sun, and the sky seen
+  directly or after one scattering), `direct_samples` per network sample. These
+  paths cost a few percent of a network query and carry most of the remaining
+  noise, so splitting them off makes the image converge much faster per second;
+- multiple scattering: per network sample a delta-tracked collision x and the
+  network's L_i(x) per sun (L_i is linear in irradiance; each sun gets its own
+  descriptor, the stencil pointing toward it) at unit irradiance.
+
+With direct_samples = 1 both terms use the same collisions (the same random
+streams), exactly the paper's estimator.
 
 What a model supports is in its description (`domain`): albedo range, the HG g it
 was trained for, the optical cloud sizes seen in training. Outside that range the
-renderer refuses (phase, albedo) or warns (cloud size); sky light reaching the cloud
-and scattering inside it is not predicted, which the renderer reports when the sky
-is not black.
+renderer refuses (phase, albedo) or warns (cloud size, backlit suns); sky light is
+included once scattered but its multiple scattering is not predicted, which the
+renderer reports when the sky is not black.
 
 Out-of-distribution fallback: every descriptor is scored against the model's
 training-descriptor distribution (rpnn.ood). A sample whose descriptor for any sun
 is outside it gets L_i from the path tracer instead (`fallback_paths` paths from the
 same collision, all suns and the sky; the estimator shared with the training data),
-so those samples are unbiased rather than guessed. The per-pixel fraction of samples
-that fell back is returned with the image (the EXR's `fallback` channel).
+so those samples are unbiased rather than guessed. The per-pixel fraction of network
+samples that fell back is returned with the image (the EXR's `fallback` channel).
 """
 
 from __future__ import annotations
@@ -38,9 +48,13 @@ from .render import Progress, RenderResult
 from .scene.build import RenderScene
 from .scene.format import SceneFile
 from .tracing.inscatter import estimate_inscattered
-from .tracing.integrator import camera_collisions
+from .tracing.integrator import camera_collisions, render_samples
 
 MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
+# Single-scattering samples per network sample: they cost a few percent of a network
+# query each, and the direct sun is the RPNN's main remaining noise (measured in
+# `rpnn bench chart`).
+DIRECT_SAMPLES = 8
 # The default width: the smallest shipped model that meets the accuracy target in
 # `rpnn bench rpnn` (or, if none does, the most accurate); see samples/models/README.md.
 DEFAULT_WIDTH = 64
@@ -126,40 +140,43 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
                         "(backlit): RPNN errors measured about 3x those of a side-lit cloud (rpnn bench chart, "
                         "backlit scene); compare with --method path_trace")
     if np.max(scene.sky) > 0.0:
-        warnings.append("sky light scattered inside the cloud is not predicted by the RPNN (only the sun's); "
-                        "the sky is seen only where camera rays escape")
+        warnings.append("sky light scattered more than once inside the cloud is not predicted by the RPNN "
+                        "(only the sun's): the cloud's shadowed side comes out darker than path-traced")
     return warnings
 
 
 def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, progress: Progress | None = None,
-                chunk: int = 8192, fallback_paths: int = 4) -> RenderResult:
-    """RPNN render; `fallback_paths` = 0 turns the out-of-distribution fallback off
-    (it is off anyway for a model without a descriptor distribution)."""
+                chunk: int = 8192, fallback_paths: int = 4, direct_samples: int = DIRECT_SAMPLES) -> RenderResult:
+    """RPNN render with `samples` network samples per pixel and `direct_samples` times
+    as many single-scattering samples (see the module docstring); `fallback_paths` = 0
+    turns the out-of-distribution fallback off (it is off anyway for a model without
+    a descriptor distribution)."""
     camera = scene.camera
     h, w = camera.height, camera.width
     medium = scene.media[0]
     args = scene.kernel_arguments()
     cam = camera.packed()
     albedo = torch.from_numpy(medium.albedo.astype(np.float32))
-    accum = np.zeros((h, w, 4))
+    single = np.zeros((h, w, 4))
+    predicted_sum = np.zeros((h, w, 3))
     hit = np.zeros((h, w), dtype=np.bool_)
     position = np.zeros((h, w, 3))
     direction = np.zeros((h, w, 3))
-    direct = np.zeros((h, w, 3))
-    background = np.zeros((h, w, 3))
     fell_back = np.zeros((h, w))
+    network_hits = 0
     started = time.perf_counter()
     network = model.network
     distribution = model.distribution if fallback_paths > 0 else None
     max_bounces = int(model.domain.get("max_bounces", 256))
     for s in range(samples):
+        # Single scattering + sky: the path tracer cut after the first vertex (max_bounces = 0).
+        render_samples(*args, cam, seed, s * direct_samples, (s + 1) * direct_samples, 0, single)
         hit[:] = False
-        background[:] = 0.0
-        camera_collisions(*args, cam, seed, s, hit, position, direction, direct, background)
-        radiance = np.array(background)
+        camera_collisions(*args, cam, seed, s, hit, position, direction)
         points = torch.from_numpy(position[hit])
         views = torch.from_numpy(direction[hit])
-        scattered = torch.from_numpy(direct[hit]).float()
+        network_hits += len(points)
+        scattered = torch.zeros((len(points), 3))
         outside = torch.zeros(len(points), dtype=torch.bool)
         for sun in scene.suns:
             toward = torch.from_numpy(np.ascontiguousarray(sun[None, 0:3])).expand_as(points)
@@ -178,17 +195,18 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
                                           np.tile(medium.phase, (len(index), 1)), max_bounces, seed=seed,
                                           relative_half_width=None, max_samples=fallback_paths,
                                           first_sample=s * fallback_paths)
-            scattered[index] = torch.from_numpy(direct[hit][index] + traced.mean).float()
+            scattered[index] = torch.from_numpy(traced.mean).float()
             rows, cols = np.nonzero(hit)
             fell_back[rows[index], cols[index]] += 1.0
-        radiance[hit] = (scattered * albedo).numpy()
-        accum[..., :3] += radiance
-        accum[..., 3] += hit
+        predicted_sum[hit] += (scattered * albedo).numpy()
         if progress is not None:
             progress(s + 1, samples)
     seconds = time.perf_counter() - started
-    return RenderResult((accum / samples).astype(np.float32), seconds, samples * w * h,
-                        fallback=(fell_back / samples).astype(np.float32))
+    rgba = single / (samples * direct_samples)
+    rgba[..., :3] += predicted_sum / samples
+    return RenderResult(rgba.astype(np.float32), seconds, samples * direct_samples * w * h,
+                        fallback=(fell_back / samples).astype(np.float32),
+                        fallback_fraction=float(fell_back.sum()) / network_hits if network_hits else 0.0)
 
 
 FALLBACK_WARNING = 0.05  # fraction of cloud samples path-traced above which the user is told

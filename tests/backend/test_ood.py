@@ -66,7 +66,7 @@ def test_fallback_for_every_sample_is_the_path_tracer(tmp_path):
     _, scene_file, scene = _scene(tmp_path)
     model, _, _ = load_for_scene(None, scene_file, scene)
     model.distribution.threshold = torch.tensor(-1.0)
-    fallback = render_rpnn(scene, model, 64, 1, fallback_paths=2)
+    fallback = render_rpnn(scene, model, 64, 1, fallback_paths=2, direct_samples=1)
     reference = render_path_traced(scene, 512, 2, 256).rgba
     np.testing.assert_allclose(fallback.fallback, fallback.rgba[..., 3], atol=1e-6)  # every hit fell back
     assert fallback.rgba[..., :3].mean() == pytest.approx(reference[..., :3].mean(), rel=0.04)
@@ -79,12 +79,12 @@ def test_densities_beyond_training_fall_back_and_in_range_clouds_do_not(tmp_path
     _, scene_file, scene = _scene(tmp_path / "a")
     model, _, _ = load_for_scene(None, scene_file, scene)
     in_range = render_rpnn(scene, model, 4, 1)
-    assert in_range.fallback.sum() / in_range.rgba[..., 3].sum() < 0.01
+    assert in_range.fallback_fraction < 0.01
     # Grid values up to 3 (training grids stop at 1), same optical size: out of distribution.
     _, scene_file, scene = _scene(tmp_path / "b", values_scale=3.0, density=40.0 / 3.0)
     model, _, _ = load_for_scene(None, scene_file, scene)
     scaled = render_rpnn(scene, model, 4, 1)
-    assert scaled.fallback.sum() / scaled.rgba[..., 3].sum() > 0.5
+    assert scaled.fallback_fraction > 0.5
 
 
 def test_cli_reports_the_fallback_and_writes_its_channel(tmp_path, capsys):
@@ -96,8 +96,9 @@ def test_cli_reports_the_fallback_and_writes_its_channel(tmp_path, capsys):
     assert fraction > 0.5 and "path-traced (EXR channel 'fallback')" in captured.err
     channel = read_channel(out, "fallback")
     image = read_exr(out)
-    assert channel.shape == image.shape[:2] and (channel <= image[..., 3] + 1e-6).all()
-    assert channel.sum() / image[..., 3].sum() == pytest.approx(fraction, rel=1e-4)
+    assert channel.shape == image.shape[:2] and 0.0 <= channel.min() and channel.max() <= 1.0
+    assert channel[image[..., 3] > 0.9].mean() > 0.5  # where the cloud is, most samples fell back
+    assert channel[image[..., 3] == 0.0].max() == 0.0  # nothing falls back where nothing is hit
     off = tmp_path / "off.exr"
     assert main(["render", str(path), "-o", str(off), "--method", "rpnn", "--samples", "2", "--progress", "none",
                  "--fallback-paths", "0"]) == 0

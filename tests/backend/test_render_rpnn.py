@@ -53,8 +53,10 @@ def test_zero_prediction_is_the_path_tracers_single_scattering(tmp_path):
 
 def test_prediction_adds_albedo_times_irradiance(tmp_path):
     scene_file, scene = _scene(tmp_path)
-    zero = render_rpnn(scene, _constant_model(0.0), 8, 1).rgba
-    constant = render_rpnn(scene, _constant_model(0.1), 8, 1).rgba
+    # One single-scattering sample per network sample: both use the same random
+    # streams, so alpha is the fraction of network samples that hit.
+    zero = render_rpnn(scene, _constant_model(0.0), 8, 1, direct_samples=1).rgba
+    constant = render_rpnn(scene, _constant_model(0.1), 8, 1, direct_samples=1).rgba
     hit = zero[..., 3]  # same seeds: same collisions, so the difference is exactly the prediction
     np.testing.assert_allclose(constant[..., 0] - zero[..., 0], 0.99 * 3.0 * 0.1 * hit, rtol=1e-4, atol=1e-6)
 

@@ -114,6 +114,8 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
             r += tr_r * sr
             g += tr_g * sg
             b += tr_b * sb
+        if depth == max_bounces and sky[0] == 0.0 and sky[1] == 0.0 and sky[2] == 0.0:
+            break  # the next collision would be dropped and an escape adds nothing
         survive = min(1.0, max(tr_r, tr_g, tr_b))
         if survive <= 0.0:
             break
@@ -180,13 +182,10 @@ def inscattered_samples(values, majorants, rows, point_suns, sky, points, direct
 
 
 @njit(cache=True, parallel=True)
-def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit, position, direction,
-                      direct, background):
-    """The RPNN renderer's Monte Carlo part for sample index `sample` of every pixel
-    (same random streams as `render_samples`): the first real collision along the
-    camera ray (hit, position, direction), the direct sun there (phase x irradiance x
-    ratio-tracked transmittance, before albedo), or the sky radiance if the ray
-    escapes."""
+def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit, position, direction):
+    """The first real collision along the camera ray of sample index `sample` of
+    every pixel (hit, position, direction), with the random streams of
+    `render_samples`: the points where the RPNN renderer queries the network."""
     height, width = hit.shape
     for pixel in prange(height * width):
         py = pixel // width
@@ -196,24 +195,11 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit
         v, state = next_uniform(state)
         ox, oy, oz, dx, dy, dz = generate_ray(cam, px, py, u, v)
         t, m, state = sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, math.inf, state)
-        if m < 0:
-            hit[py, px] = False
-            background[py, px, 0] = sky[0]
-            background[py, px, 1] = sky[1]
-            background[py, px, 2] = sky[2]
-            continue
-        hit[py, px] = True
-        x = ox + t * dx
-        y = oy + t * dy
-        z = oz + t * dz
-        position[py, px, 0] = x
-        position[py, px, 1] = y
-        position[py, px, 2] = z
-        direction[py, px, 0] = dx
-        direction[py, px, 1] = dy
-        direction[py, px, 2] = dz
-        phase = rows[m][PHASE_START:PHASE_START + PHASE_PARAMS]
-        r, g, b, state = _direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state)
-        direct[py, px, 0] = r
-        direct[py, px, 1] = g
-        direct[py, px, 2] = b
+        hit[py, px] = m >= 0
+        if m >= 0:
+            position[py, px, 0] = ox + t * dx
+            position[py, px, 1] = oy + t * dy
+            position[py, px, 2] = oz + t * dz
+            direction[py, px, 0] = dx
+            direction[py, px, 1] = dy
+            direction[py, px, 2] = dz
