@@ -143,6 +143,8 @@ def _parser() -> argparse.ArgumentParser:
     chart.add_argument("--cycles-ladder", default="1,4,16,64,256,1024", help="Cycles samples per pixel")
     chart.add_argument("--rpnn-ladder", default="1,2,4,8,16,32,64,128", help="RPNN samples per pixel")
     chart.add_argument("--no-cycles", action="store_true", help="leave Cycles out (no bpy / Blender available)")
+    chart.add_argument("--resummarize", action="store_true",
+                       help="only recompute the summary, tables and charts from OUT/chart.csv (no rendering)")
     chart.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1)
     chart.add_argument("--out", type=Path, default=Path("bench-out/chart"),
                        help="folder for the results (references are cached here)")

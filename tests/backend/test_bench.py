@@ -4,12 +4,12 @@ not its numbers)."""
 import csv
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rpnn.bench.chart import BUNDLED
+from rpnn.bench.chart import BUNDLED, _speedup
+from rpnn.bench.common import converged_rung
 from rpnn.bench.flicker import frame_scene, temporal_noise
 from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
 from rpnn.cli import main
@@ -48,9 +48,18 @@ def test_chart_end_to_end(tmp_path, capsys):
     assert all(float(r["relmse"]) > 0 and 0 < float(r["flip"]) < 1 for r in rows)
     summary = json.loads((out / "chart.json").read_text())["scenes"][0]
     assert summary["default_model"] == "rpnn-k5-w64"
-    for key in ("speedup_vs_path_tracer", "speedup_vs_cycles"):
-        assert all(math.isfinite(v) and v > 0 for v in summary[key].values())
-    assert set(summary["error_floor"]) == {r["label"] for r in rows}
+    for metric in ("relmse", "flip"):
+        entry = summary[metric]
+        assert entry["spp"] in (1, 2) and entry["rpnn"] > 0
+        for key in ("speedup_vs_path_tracer", "speedup_vs_cycles"):
+            speedup = entry[key]
+            assert speedup["kind"] in ("interpolated", "extrapolated", "at least", "not reached")
+            assert speedup["value"] is None or (math.isfinite(speedup["value"]) and speedup["value"] > 0)
+    assert set(summary["lowest_error"]) == {r["label"] for r in rows}
+    table = (out / "chart.md").read_text()
+    (out / "chart.md").unlink()
+    assert main(["bench", "chart", "--resummarize", "--out", str(out)]) == 0
+    assert (out / "chart.md").read_text() == table  # the summary follows from chart.csv alone
     assert (out / "medium.png").read_bytes()[:4] == b"\x89PNG" and (out / "chart.png").read_bytes()[:4] == b"\x89PNG"
     assert "| medium |" in (out / "chart.md").read_text()
     # The converged reference is cached by scene and sample count.
@@ -94,3 +103,31 @@ def test_flicker_bench_end_to_end(tmp_path):
         assert entry["RPNN"]["temporal_noise"] > 0 and entry["path_tracer_over_rpnn"] > 0
     with open(out / "flicker.csv") as f:
         assert len(list(csv.DictReader(f))) == 2 * 3 * 3  # sequences x frames x methods
+
+
+def test_speedup_interpolates_extrapolates_or_bounds():
+    pt = [dict(seconds=1.0, relmse=0.1, flip=0.3), dict(seconds=4.0, relmse=0.025, flip=0.2)]
+    inside = _speedup(dict(seconds=0.5, relmse=0.05, flip=0.25), pt, "relmse")
+    assert inside["kind"] == "interpolated" and inside["value"] == pytest.approx(4.0)  # PT needs 2 s
+    beyond = _speedup(dict(seconds=0.5, relmse=0.0125, flip=0.1), pt, "relmse")
+    assert beyond["kind"] == "extrapolated" and beyond["value"] == pytest.approx(16.0)  # 8 s along 1/time
+    assert _speedup(dict(seconds=0.5, relmse=0.0125, flip=0.1), pt, "flip") == {"value": 8.0, "kind": "at least"}
+    flat = [dict(seconds=1.0, relmse=0.1, flip=0.3), dict(seconds=4.0, relmse=0.09, flip=0.3)]
+    assert _speedup(dict(seconds=0.5, relmse=0.01, flip=0.1), flat, "relmse")["kind"] == "not reached"
+
+
+def test_converged_rung_is_where_more_samples_stop_paying_off():
+    series = [dict(spp=1, relmse=0.1), dict(spp=2, relmse=0.0105), dict(spp=4, relmse=0.0100),
+              dict(spp=8, relmse=0.0101)]
+    assert converged_rung(series, "relmse")["spp"] == 2
+
+
+def test_bench_rpnn_end_to_end(tmp_path):
+    out = tmp_path / "rpnn"
+    assert main(["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
+                 "--resolution", "12", "--reference-samples", "16", "--ladder", "1,2", "--pt-ladder", "2,4",
+                 "--threads", "2", "--out", str(out)]) == 0
+    summary = json.loads((out / "bench_rpnn.json").read_text())
+    model = summary["models"][0]
+    assert summary["default"] == "rpnn-k5-w64" and model["spp"] in (1, 2) and model["lowest_flip_spp"] in (1, 2)
+    assert model["mean_lowest_flip"] <= model["mean_flip"] and model["speedup_vs_path_tracer_at_equal_error"] > 0

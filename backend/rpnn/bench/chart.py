@@ -13,12 +13,12 @@ start). The reference's own noise is estimated from the path tracer's ladder
 (relMSE x spp is constant for an unbiased renderer) and printed, since it is part of
 every measured error.
 
-Summary per scene: each method's lowest error on its ladder (the RPNN's floor where
-its curve flattens; unbiased renderers only stop where the ladder does) and the
-equal-error speed-up of the default RPNN over our path tracer and over Cycles: the
-time the other method needs for the RPNN's error at its most samples (log-log
-interpolation along its ladder, extrapolated with its last segment beyond it) over
-the RPNN's time. Writes chart.csv, chart.json, chart.md, one PNG per scene and
+Summary per scene and metric: the default RPNN's converged error (the first rung
+within 10% of its lowest: where more samples stop paying off) and the equal-error
+speed-up there over our path tracer and over Cycles: the time the other method needs
+for that error (log-log interpolation along its ladder, extrapolated with its last
+segment beyond it) over the RPNN's time; and each method's lowest error on its
+ladder (`--resummarize` recomputes all of this from OUT/chart.csv). Writes chart.csv, chart.json, chart.md, one PNG per scene and
 chart.png with every scene's relMSE panel.
 """
 
@@ -28,6 +28,7 @@ import argparse
 import csv
 import hashlib
 import json
+import math
 import tempfile
 from pathlib import Path
 
@@ -43,7 +44,7 @@ from ..render import render_path_traced
 from ..render_rpnn import MODELS, check_domain, cloud_size_mfp, render_rpnn, select_model
 from ..scene.build import build_render_scene
 from ..scene.format import SceneFile, load_scene_file
-from .common import scene_copy, time_to_reach
+from .common import converged_rung, scene_copy, time_to_reach
 
 BUNDLED = Path(__file__).resolve().parents[3] / "samples" / "bench"
 REFERENCE_SEED = 10_000
@@ -130,13 +131,34 @@ def _plot_overview(rows: list[dict], scenes: list[str], path: Path) -> None:
     plt.close(fig)
 
 
-def _speedup(rpnn_row: dict, rows: list[dict], metric: str) -> float:
+def _speedup(rpnn_row: dict, rows: list[dict], metric: str) -> dict:
+    """The other method's time for the RPNN's error over the RPNN's time.
+
+    Within the other method's ladder: log-log interpolation ("interpolated"). Below
+    its lowest error, relMSE is extrapolated from the last rung with relMSE x time
+    constant (an unbiased renderer's law; the most favourable assumption for the
+    other method) when its last segment still falls like Monte Carlo noise (log-log
+    slope steeper than -0.5) ("extrapolated"), else not at all ("not reached"); FLIP
+    has no such law, so there the ladder's longest time gives a lower bound ("at
+    least")."""
     times = np.array([r["seconds"] for r in rows])
     errors = np.array([r[metric] for r in rows])
-    return time_to_reach(rpnn_row[metric], times, errors) / rpnn_row["seconds"]
+    target = rpnn_row[metric]
+    if target >= errors.min():
+        return {"value": time_to_reach(target, times, errors) / rpnn_row["seconds"], "kind": "interpolated"}
+    if metric == "flip":
+        return {"value": float(times.max()) / rpnn_row["seconds"], "kind": "at least"}
+    slope = math.log(errors[-1] / errors[-2]) / math.log(times[-1] / times[-2])
+    if slope > -0.5:
+        return {"value": None, "kind": "not reached"}
+    seconds = float(errors[-1] * times[-1] / target)  # relMSE x time constant from the last rung
+    return {"value": seconds / rpnn_row["seconds"], "kind": "extrapolated"}
 
 
 def bench_chart(args: argparse.Namespace) -> None:
+    if args.resummarize:
+        resummarize(args.out)
+        return
     set_threads(args.threads)
     scenes = args.scenes or sorted(BUNDLED.glob("*.json"))
     if not scenes:
@@ -162,55 +184,43 @@ def bench_chart(args: argparse.Namespace) -> None:
             render_path_traced(scene, 1, 0, max_bounces)  # compile and warm up
             reference, reference_seconds = _reference(scene_file, args.reference_samples, out, name)
 
-            def record(label: str, method: str, spp: int, seconds: float, image: np.ndarray, **extra) -> dict:
+            def record(label: str, method: str, spp: int, seconds: float, image: np.ndarray, **extra) -> None:
                 row = dict(scene=name, label=label, method=method, spp=spp, seconds=seconds,
                            relmse=relmse(image, reference), flip=hdr_flip(image, reference), **extra)
                 rows.append(row)
                 print(f"  {label:<34} {spp:5d} spp {seconds:8.2f} s  relMSE {row['relmse']:.4g}  "
                       f"FLIP {row['flip']:.4f}", flush=True)
-                return row
 
-            pt_rows = [record("path tracer", "path_trace", spp, r.seconds, r.rgba)
-                       for spp in pt_ladder for r in [render_path_traced(scene, spp, LADDER_SEED, max_bounces)]]
-            cycles_rows = []
-            if not args.no_cycles:
-                for spp in cycles_ladder:
-                    exr = Path(tmp) / f"{name}_cycles_{spp}.exr"
-                    run = render_with_cycles(scene_file, exr, spp, max_bounces, args.threads, seed=LADDER_SEED)
-                    cycles_rows.append(record("Cycles", "cycles", spp, run.seconds, read_exr(exr)))
+            for spp in pt_ladder:
+                result = render_path_traced(scene, spp, LADDER_SEED, max_bounces)
+                record("path tracer", "path_trace", spp, result.seconds, result.rgba)
+            for spp in [] if args.no_cycles else cycles_ladder:
+                exr = Path(tmp) / f"{name}_cycles_{spp}.exr"
+                run = render_with_cycles(scene_file, exr, spp, max_bounces, args.threads, seed=LADDER_SEED)
+                record("Cycles", "cycles", spp, run.seconds, read_exr(exr))
             default = select_model(cloud_size_mfp(scene)).stem if args.models is None else model_paths[0].stem
             series = [(f"RPNN {stem}", stem, 4) for stem in models]
             series.append(("RPNN default, no fallback", default, 0))
-            rpnn_rows: dict[str, list[dict]] = {}
             warnings = check_domain(models[default], scene_file, scene)
             for label, stem, fallback_paths in series:
                 model = models[stem]
                 check_domain(model, scene_file, scene)
                 render_rpnn(scene, model, 1, 0, fallback_paths=fallback_paths)  # warm up
-                rpnn_rows[label] = []
                 for spp in rpnn_ladder:
                     result = render_rpnn(scene, model, spp, LADDER_SEED, fallback_paths=fallback_paths)
-                    rpnn_rows[label].append(record(label, "rpnn", spp, result.seconds, result.rgba, model=stem,
-                                                   fallback_fraction=result.fallback_fraction))
+                    record(label, "rpnn", spp, result.seconds, result.rgba, model=stem,
+                           fallback_fraction=result.fallback_fraction)
                 if stem == default and fallback_paths:
                     write_png(out / f"{name}_rpnn.png", to_srgb8(result.rgba[..., :3]))
                     write_exr(out / f"{name}_rpnn.exr", result.rgba, {"fallback": result.fallback})
             _plot(rows, name, title, out / f"{name}.png")
-            reference_noise = float(np.mean([r["relmse"] * r["spp"] for r in pt_rows[-2:]])) / args.reference_samples
-            best = rpnn_rows[f"RPNN {default}"][-1]
-            entry = {
-                "scene": name, "title": title, "default_model": default, "warnings": warnings,
-                "reference_seconds": reference_seconds, "reference_noise_relmse": reference_noise,
-                "rpnn_seconds": best["seconds"], "rpnn_spp": best["spp"], "rpnn_relmse": best["relmse"],
-                "rpnn_flip": best["flip"], "fallback_fraction": best["fallback_fraction"],
-                "speedup_vs_path_tracer": {m: _speedup(best, pt_rows, m) for m in ("relmse", "flip")},
-                "speedup_vs_cycles": ({m: _speedup(best, cycles_rows, m) for m in ("relmse", "flip")}
-                                      if cycles_rows else None),
-                "error_floor": {label: {"relmse": min(r["relmse"] for r in group), "flip": min(r["flip"] for r in group)}
-                                for label, group in [("path tracer", pt_rows), ("Cycles", cycles_rows),
-                                                     *rpnn_rows.items()] if group},
-            }
-            summary["scenes"].append(entry)
+            summary["scenes"].append(scene_entry(rows, name, default, args.reference_samples,
+                                                 {"title": title, "warnings": warnings,
+                                                  "reference_seconds": reference_seconds}))
+    write_results(out, rows, summary)
+
+
+def write_results(out: Path, rows: list[dict], summary: dict) -> None:
     with open(out / "chart.csv", "w", newline="") as f:
         fields = list(dict.fromkeys(k for r in rows for k in r))
         writer = csv.DictWriter(f, fieldnames=fields)
@@ -223,29 +233,75 @@ def bench_chart(args: argparse.Namespace) -> None:
     print("\n" + table, flush=True)
 
 
-def summary_table(summary: dict) -> str:
-    """Markdown: per scene the default RPNN's error, fallback and speed-ups, and every
-    method's relMSE floor."""
-    def ratio(value: float | None) -> str:
-        return "—" if value is None else f"{value:.0f}×" if value >= 10 else f"{value:.1f}×"
+def resummarize(out: Path) -> None:
+    """Recompute chart.json, chart.md and chart.png from OUT/chart.csv and the scene
+    facts in OUT/chart.json (no rendering)."""
+    try:
+        with open(out / "chart.csv", newline="") as f:
+            rows = [{k: (float(v) if k in ("seconds", "relmse", "flip", "fallback_fraction") and v != "" else
+                         int(v) if k == "spp" else v) for k, v in r.items()} for r in csv.DictReader(f)]
+        summary = json.loads((out / "chart.json").read_text())
+    except FileNotFoundError as exc:
+        raise RpnnError(f"{exc.filename} is missing", "run rpnn bench chart into that folder first") from exc
+    keep = ("title", "warnings", "reference_seconds")
+    summary["scenes"] = [scene_entry(rows, s["scene"], s["default_model"], summary["reference_samples"],
+                                     {k: s[k] for k in keep}) for s in summary["scenes"]]
+    write_results(out, rows, summary)
 
-    lines = ["| scene | RPNN model | RPNN relMSE / FLIP | fallback | speed-up vs our PT (relMSE / FLIP) | "
-             "speed-up vs Cycles (relMSE / FLIP) | reference noise |",
-             "|---|---|---|---:|---|---|---:|"]
+
+def scene_entry(rows: list[dict], scene: str, default: str, reference_samples: int, facts: dict) -> dict:
+    """One scene's summary: per metric the default RPNN's converged error, the samples
+    and time it took, and the path tracer's and Cycles' time for that error over it."""
+    def series(label: str) -> list[dict]:
+        return [r for r in rows if r["scene"] == scene and r["label"] == label]
+
+    pt_rows, cycles_rows, rpnn_rows = series("path tracer"), series("Cycles"), series(f"RPNN {default}")
+    entry = {"scene": scene, "default_model": default, **facts,
+             "reference_noise_relmse": float(np.mean([r["relmse"] * r["spp"] for r in pt_rows[-2:]]))
+             / reference_samples,
+             "fallback_fraction": rpnn_rows[-1]["fallback_fraction"]}
+    for metric in ("relmse", "flip"):
+        at = converged_rung(rpnn_rows, metric)
+        entry[metric] = {"rpnn": at[metric], "spp": at["spp"], "seconds": at["seconds"],
+                         "speedup_vs_path_tracer": _speedup(at, pt_rows, metric),
+                         "speedup_vs_cycles": _speedup(at, cycles_rows, metric) if cycles_rows else None}
+    labels = list(dict.fromkeys(r["label"] for r in rows if r["scene"] == scene))
+    entry["lowest_error"] = {label: {m: min(r[m] for r in series(label)) for m in ("relmse", "flip")}
+                             for label in labels}
+    return entry
+
+
+def summary_table(summary: dict) -> str:
+    """Markdown: per scene and metric the default RPNN's converged error and the
+    equal-error speed-ups there; then every method's lowest error."""
+    def ratio(speedup: dict | None) -> str:
+        if speedup is None or speedup["value"] is None:
+            return "—" if speedup is None else "n/r"
+        value = speedup["value"]
+        text = f"{value:.0f}×" if value >= 10 else f"{value:.1f}×"
+        return {"interpolated": text, "extrapolated": "~" + text, "at least": "≥ " + text}[speedup["kind"]]
+
+    lines = ["| scene | RPNN model | fallback | relMSE (spp, s) | speed-up vs PT / Cycles | FLIP (spp, s) | "
+             "speed-up vs PT / Cycles | reference noise (relMSE) |",
+             "|---|---|---:|---|---|---|---|---:|"]
     for s in summary["scenes"]:
-        pt, cy = s["speedup_vs_path_tracer"], s["speedup_vs_cycles"]
-        lines.append(f"| {s['scene']} | {s['default_model']} ({s['rpnn_spp']} spp, {s['rpnn_seconds']:.1f} s) | "
-                     f"{s['rpnn_relmse']:.4f} / {s['rpnn_flip']:.3f} | {s['fallback_fraction']:.1%} | "
-                     f"{ratio(pt['relmse'])} / {ratio(pt['flip'])} | "
-                     f"{ratio(cy and cy['relmse'])} / {ratio(cy and cy['flip'])} | {s['reference_noise_relmse']:.1g} |")
-    labels = list(dict.fromkeys(label for s in summary["scenes"] for label in s["error_floor"]))
-    lines += ["", "Lowest relMSE / FLIP reached on the ladder (the RPNN's error floor where its curve flattens; "
-              "the unbiased path tracer and Cycles keep falling with time, so theirs is where the ladder "
-              "stopped):", "",
+        cells = []
+        for metric, digits in (("relmse", 4), ("flip", 3)):
+            m = s[metric]
+            cells.append(f"{m['rpnn']:.{digits}f} ({m['spp']}, {m['seconds']:.1f} s) | "
+                         f"{ratio(m['speedup_vs_path_tracer'])} / {ratio(m['speedup_vs_cycles'])}")
+        lines.append(f"| {s['scene']} | {s['default_model']} | {s['fallback_fraction']:.1%} | {cells[0]} | "
+                     f"{cells[1]} | {s['reference_noise_relmse']:.1g} |")
+    labels = list(dict.fromkeys(label for s in summary["scenes"] for label in s["lowest_error"]))
+    lines += ["", "Speed-ups: interpolated along the other method's ladder; ~ extrapolated from its last "
+              "rung with relMSE x time constant; ≥ a lower bound (its longest run had not reached the RPNN's "
+              "FLIP); n/r not reached (its curve had flattened).", "", "Lowest relMSE / FLIP on the ladder: the RPNN's error floor where its curve flattens; the "
+              "unbiased path tracer and Cycles keep falling with time, so theirs is only where the ladder "
+              "stopped.", "",
               "| method | " + " | ".join(s["scene"] for s in summary["scenes"]) + " |",
               "|---|" + "---|" * len(summary["scenes"])]
     for label in labels:
-        cells = [f"{s['error_floor'][label]['relmse']:.4f} / {s['error_floor'][label]['flip']:.3f}"
-                 if label in s["error_floor"] else "—" for s in summary["scenes"]]
+        cells = [f"{s['lowest_error'][label]['relmse']:.4f} / {s['lowest_error'][label]['flip']:.3f}"
+                 if label in s["lowest_error"] else "—" for s in summary["scenes"]]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

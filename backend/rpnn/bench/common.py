@@ -40,3 +40,10 @@ def scene_copy(scene_path: Path, width: int | None, folder: Path, name: str = "s
     path = folder / name
     path.write_text(json.dumps(data))
     return path
+
+
+def converged_rung(series: list[dict], metric: str, tolerance: float = 1.1) -> dict:
+    """The first rung whose error is within `tolerance` of the series' lowest: where
+    more samples stop paying off."""
+    floor = min(r[metric] for r in series)
+    return next(r for r in series if r[metric] <= tolerance * floor)
