@@ -49,6 +49,7 @@ from .scene.build import RenderScene
 from .scene.format import SceneFile
 from .tracing.inscatter import estimate_inscattered
 from .tracing.integrator import camera_collisions, render_samples
+from .volume.grid import Medium
 
 MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
 # Single-scattering samples per network sample: they cost a few percent of a network
@@ -101,6 +102,20 @@ def _require_one_volume(scene: RenderScene) -> None:
                         "join the volumes into one grid, or render with --method path_trace")
 
 
+# Training clouds have 40-89% of their nonzero voxels at the grid's maximum (the
+# flat-topped interior); a solid shape has all of them there.
+SOLID_FRACTION = 0.98
+
+
+def solid_fraction(medium: Medium) -> float:
+    """Fraction of the nonzero voxels at (within 0.1% of) the grid's maximum."""
+    values = medium.values
+    nonzero = values[values > 0]
+    if nonzero.numel() == 0:
+        return 0.0
+    return float((nonzero >= 0.999 * nonzero.max()).float().mean())
+
+
 BACKLIT_DEGREES = 45.0
 
 
@@ -135,6 +150,10 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
     if not size_lo <= size_mfp <= size_hi:
         warnings.append(f"the cloud spans {size_mfp:.0f} mean free paths, outside the {size_lo:.0f}-{size_hi:.0f} "
                         "seen in training: expect larger errors")
+    if solid_fraction(scene.media[0]) > SOLID_FRACTION:
+        warnings.append("the volume has one density value throughout (a solid shape, e.g. a mesh turned into a "
+                        "volume): the RPNN learned from clouds and measured 9x a cloud's error on such a shape "
+                        "(rpnn bench chart, box scene); compare with --method path_trace")
     if scene.camera is not None and backlit_suns(scene):
         warnings.append(f"the sun is within {BACKLIT_DEGREES:.0f} degrees of the view axis behind the cloud "
                         "(backlit): RPNN errors measured 2-3x those of a side-lit cloud (rpnn bench chart, "

@@ -23,7 +23,7 @@ CASES = {
                                      camera=perspective_camera((0, 0, -0.2), (12, 9))), None),
     # The camera looks along +Y: a sun travelling along +Y shines from behind it (gamma = pi).
     "sun behind the camera": (dict(density=40.0, suns=[{"direction": [0, 1, 0], "irradiance": [3.0] * 3}]), None),
-    "hard-edged box": (dict(density=40.0, suns=SUN, grid="box"), None),
+    "hard-edged box": (dict(density=40.0, suns=SUN, grid="box"), "solid shape"),
     "grid values above 1": (dict(density=40.0 / 4.0, suns=SUN, grid="scaled"), "training distribution"),
     "very large grid": (dict(density=40.0, suns=SUN, grid="large"), None),
 }
