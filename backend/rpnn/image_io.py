@@ -36,39 +36,41 @@ def write_exr(path: Path, rgba: np.ndarray, extra: dict[str, np.ndarray] | None 
             exr.write(os.fspath(tmp))
 
 
-def read_exr(path: Path) -> np.ndarray:
-    """Read R, G, B (and A, or 1) from an EXR as an (H, W, 4) float32 array."""
+def _read_channels(path: Path) -> dict[str, np.ndarray]:
+    """Every channel of an EXR as (H, W) float32 arrays, with clear errors for a
+    missing or unreadable file."""
     path = Path(path)
     if not path.is_file():
         raise RpnnError(f"image '{path}' does not exist", "check the path")
     try:
         with OpenEXR.File(os.fspath(path), separate_channels=True) as exr:
-            channels = exr.channels()
-            planes = []
-            for name in "RGB":
-                key = _find_channel(channels, name)
-                if key is None:
-                    raise RpnnError(f"image '{path}' has no {name} channel (channels: {', '.join(channels)})",
-                                    "save the render as an RGB or RGBA EXR")
-                planes.append(np.asarray(channels[key].pixels, dtype=np.float32))
-            alpha_key = _find_channel(channels, "A")
-            planes.append(np.asarray(channels[alpha_key].pixels, dtype=np.float32) if alpha_key
-                          else np.ones_like(planes[0]))
-    except RpnnError:
-        raise
+            return {name: np.asarray(channel.pixels, dtype=np.float32) for name, channel in exr.channels().items()}
     except Exception as exc:
         raise RpnnError(f"image '{path}' is not a readable OpenEXR file ({exc})", "check the file") from exc
+
+
+def read_exr(path: Path) -> np.ndarray:
+    """Read R, G, B (and A, or 1) from an EXR as an (H, W, 4) float32 array."""
+    channels = _read_channels(path)
+    planes = []
+    for name in "RGB":
+        key = _find_channel(channels, name)
+        if key is None:
+            raise RpnnError(f"image '{path}' has no {name} channel (channels: {', '.join(channels)})",
+                            "save the render as an RGB or RGBA EXR")
+        planes.append(channels[key])
+    alpha_key = _find_channel(channels, "A")
+    planes.append(channels[alpha_key] if alpha_key else np.ones_like(planes[0]))
     return np.stack(planes, axis=-1)
 
 
 def read_channel(path: Path, name: str) -> np.ndarray:
     """One (H, W) float32 channel of an EXR by exact name."""
-    with OpenEXR.File(os.fspath(path), separate_channels=True) as exr:
-        channels = exr.channels()
-        if name not in channels:
-            raise RpnnError(f"image '{path}' has no '{name}' channel (channels: {', '.join(channels)})",
-                            "render it with a method that writes that channel")
-        return np.asarray(channels[name].pixels, dtype=np.float32)
+    channels = _read_channels(path)
+    if name not in channels:
+        raise RpnnError(f"image '{path}' has no '{name}' channel (channels: {', '.join(channels)})",
+                        "render it with a method that writes that channel")
+    return channels[name]
 
 
 def _find_channel(channels: dict, name: str) -> str | None:

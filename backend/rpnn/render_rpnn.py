@@ -210,12 +210,12 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
                 scattered[sl] += predicted[:, None] * weight
         if outside.any():
             index = outside.nonzero()[:, 0].numpy()
-            traced = estimate_inscattered(scene, position[hit][index], direction[hit][index],
+            traced = estimate_inscattered(scene, points[index].numpy(), views[index].numpy(),
                                           np.tile(medium.phase, (len(index), 1)), max_bounces, seed=seed,
                                           relative_half_width=None, max_samples=fallback_paths,
                                           first_sample=s * fallback_paths)
             scattered[index] = torch.from_numpy(traced.mean).float()
-            rows, cols = np.nonzero(hit)
+            rows, cols = np.nonzero(hit)  # the same row-major order as position[hit]
             fell_back[rows[index], cols[index]] += 1.0
         predicted_sum[hit] += (scattered * albedo).numpy()
         if progress is not None:
