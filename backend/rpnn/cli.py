@@ -88,7 +88,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--levels", type=_positive_int, default=10)
     train.add_argument("--width", type=_positive_int, default=200)
     train.add_argument("--batch", type=_positive_int, default=1000)
-    train.add_argument("--learning-rate", type=float, default=1e-3)
+    train.add_argument("--learning-rate", type=float, default=1e-3, help="Adam's rate at the start")
+    train.add_argument("--final-learning-rate", type=float, default=1e-5,
+                       help="the rate at the last step (cosine decay; equal to --learning-rate for a constant rate)")
     train.add_argument("--epochs", type=_positive_int, default=20)
     train.add_argument("--minutes", type=float, help="stop after this much training time (resumable)")
     train.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")

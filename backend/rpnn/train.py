@@ -8,12 +8,19 @@ run continues where it stopped. The final model is OUT/model.safetensors + .json
 Targets are path-traced with a fixed number of paths, so they are noisy; the
 validation log loss is printed beside its noise floor (the loss a perfect predictor
 would get on these noisy targets, from each target's own variance).
+
+The learning rate follows a cosine from --learning-rate down to --final-learning-rate
+over all epochs (per batch, computed from the step index so a resumed run continues
+on the same curve). With a constant rate Adam's last steps keep the network's overall
+scale jittering: the shipped constant-rate models were off by -2% to +1% in mean L_i on
+their own training data, and that error is the same sign over a whole image.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -60,6 +67,12 @@ def noise_floor(target: torch.Tensor, half_width: torch.Tensor) -> float:
     """Expected log loss of the exact L_i against these noisy targets (delta method)."""
     sigma = half_width / 1.959964
     return float(torch.mean((sigma / (1.0 + target)) ** 2))
+
+
+def learning_rate(step: int, total_steps: int, initial: float, final: float) -> float:
+    """Cosine decay from `initial` at the first step (0) to `final` at the last (total_steps - 1)."""
+    progress = min(step / max(total_steps - 1, 1), 1.0)
+    return final + 0.5 * (initial - final) * (1.0 + math.cos(math.pi * progress))
 
 
 def _evaluate(network: RadiancePredictor, data: dict, batch: int) -> float:
@@ -151,8 +164,10 @@ def train_command(args: argparse.Namespace) -> None:
     if data["densities"].shape[1] < args.levels:
         raise RpnnError(f"the data has {data['densities'].shape[1]} descriptor levels, --levels is {args.levels}",
                         "train with fewer levels or regenerate the data")
-    settings = {"levels": args.levels, "width": args.width, "batch": args.batch,
-                "learning_rate": args.learning_rate, "data": str(args.data), "validation": str(args.validation)}
+    # The epoch count shapes the learning-rate curve, so a resumed run must keep it.
+    settings = {"levels": args.levels, "width": args.width, "batch": args.batch, "epochs": args.epochs,
+                "learning_rate": args.learning_rate, "final_learning_rate": args.final_learning_rate,
+                "data": str(args.data), "validation": str(args.validation)}
     torch.manual_seed(0)
     network = RadiancePredictor(NetworkConfig(args.levels, args.width))
     optimizer = torch.optim.Adam(network.parameters(), lr=args.learning_rate)
@@ -177,10 +192,14 @@ def train_command(args: argparse.Namespace) -> None:
           f"validation noise floor {floor:.4g}", flush=True)
     started = time.perf_counter()
     elapsed_before = history[-1]["seconds"] if history else 0.0
+    steps_per_epoch = math.ceil(n / args.batch)
     for epoch in range(len(history) + 1, args.epochs + 1):
         order = torch.randperm(n, generator=torch.Generator().manual_seed(epoch))
         running = 0.0
-        for start in range(0, n, args.batch):
+        for step, start in enumerate(range(0, n, args.batch), start=(epoch - 1) * steps_per_epoch):
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(step, args.epochs * steps_per_epoch, args.learning_rate,
+                                            args.final_learning_rate)
             batch = order[start:start + args.batch]
             optimizer.zero_grad(set_to_none=True)
             loss = log_loss(network(data["densities"][batch].float(), data["gamma"][batch]), data["target"][batch])

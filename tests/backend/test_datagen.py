@@ -1,14 +1,20 @@
 """Training data: shards are deterministic, resumable, and hold what the trainer needs."""
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from rpnn.cli import main
 from rpnn.datagen import DatagenConfig, generate, generate_shard, load_shards, shard_path
 from rpnn.model_io import load_model
+from rpnn.train import learning_rate
 
 TINY = DatagenConfig(points_per_shard=16, paths_per_point=32, resolution=24, levels=3)
 
@@ -59,18 +65,56 @@ def test_cli_datagen_then_train(tmp_path, capsys):
     out = tmp_path / "model"
     assert main(["train", str(tmp_path / "train"), str(tmp_path / "val"), str(out), "--levels", "3",
                  "--width", "8", "--epochs", "2", "--batch", "8"]) == 0
-    history = json.loads((out / "checkpoint.json").read_text())["history"]
-    assert [h["epoch"] for h in history] == [1, 2]
+    saved = json.loads((out / "checkpoint.json").read_text())
+    assert [h["epoch"] for h in saved["history"]] == [1, 2]
+    assert saved["param_groups"][0]["lr"] == pytest.approx(1e-5, rel=0.05)  # the cosine ends at the final rate
     assert (out / "model.safetensors").is_file() and (out / "loss.png").read_bytes()[:4] == b"\x89PNG"
-    # Resuming continues from the checkpoint instead of starting over.
-    assert main(["train", str(tmp_path / "train"), str(tmp_path / "val"), str(out), "--levels", "3",
-                 "--width", "8", "--epochs", "3", "--batch", "8"]) == 0
-    history = json.loads((out / "checkpoint.json").read_text())["history"]
-    assert [h["epoch"] for h in history] == [1, 2, 3]
-    assert "resuming after epoch 2" in capsys.readouterr().out
+    # An interrupted run (--minutes) resumes from the checkpoint on the same learning-rate
+    # curve: the result equals the uninterrupted run's.
+    resumed = tmp_path / "resumed"
+    train = ["train", str(tmp_path / "train"), str(tmp_path / "val"), str(resumed), "--levels", "3",
+             "--width", "8", "--epochs", "2", "--batch", "8"]
+    assert main([*train, "--minutes", "0"]) == 0
+    assert [h["epoch"] for h in json.loads((resumed / "checkpoint.json").read_text())["history"]] == [1]
+    assert main(train) == 0
+    assert "resuming after epoch 1" in capsys.readouterr().out
+    uninterrupted = load_file(str(out / "checkpoint.safetensors"))
+    continued = load_file(str(resumed / "checkpoint.safetensors"))
+    assert all(torch.equal(uninterrupted[k], continued[k]) for k in uninterrupted)
+    # The epoch count shapes the curve, so resuming with another one is refused.
+    assert main([*train[:-4], "--epochs", "3", "--batch", "8"]) == 2
+    assert "other settings" in capsys.readouterr().err
     # Training fits the out-of-distribution detector; `rpnn calibrate` refits it in place.
     model = load_model(out / "model.safetensors")
     assert model.distribution is not None and model.info["ood"]["components"] >= 1
     assert main(["calibrate", str(out / "model.safetensors"), str(tmp_path / "train"), str(tmp_path / "val")]) == 0
     assert "validation_flagged_fraction" in json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert load_model(out / "model.safetensors").distribution is not None
+
+
+def test_learning_rate_decays_on_a_cosine_from_initial_to_final():
+    rates = [learning_rate(step, 101, 1e-3, 1e-5) for step in range(101)]
+    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(1e-5)
+    assert rates[50] == pytest.approx(0.5 * (1e-3 + 1e-5))
+    assert all(a > b for a, b in zip(rates, rates[1:]))
+    assert learning_rate(7, 100, 1e-3, 1e-3) == pytest.approx(1e-3)  # final = initial: constant
+
+
+def test_the_documented_training_command_builds_installable_models(tmp_path):
+    """samples/models/train.sh (`make models`) end to end, with tiny data and networks."""
+    repo = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "RPNN": str(Path(sys.executable).with_name("rpnn")), "WORK": str(tmp_path / "work"),
+           "INSTALL": str(tmp_path / "models"), "SHARDS": "2", "VALIDATION_SHARDS": "1",
+           "DATAGEN_ARGS": "--points-per-shard 16 --paths-per-point 8 --resolution 24",
+           "TRAIN_ARGS": "--batch 8", "LADDER": "2:8:1 3:4:2"}
+    run = subprocess.run(["bash", str(repo / "samples/models/train.sh")], env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    for name, levels, width in (("rpnn-k2-w8", 2, 8), ("rpnn-k3-w4", 3, 4)):
+        model = load_model(tmp_path / "models" / f"{name}.safetensors")
+        assert (model.network.config.levels, model.network.config.width) == (levels, width)
+        assert "validation" in (tmp_path / "models" / f"{name}.train.log").read_text()
+    assert json.loads((tmp_path / "models" / "datagen.json").read_text())["resolution"] == 24
+    # A failing step stops the script with its exit status (nothing half-installed).
+    env["LADDER"] = "0:8:1"
+    assert subprocess.run(["bash", str(repo / "samples/models/train.sh")], env=env,
+                          capture_output=True).returncode != 0
