@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 
 BL_EXT = $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
 
-.PHONY: venv demo test bench-pt bench-rpnn extension clean
+.PHONY: venv demo test bench-pt bench-rpnn models extension clean
 
 venv: $(STAMP)
 
@@ -46,6 +46,11 @@ bench-pt: $(STAMP)
 
 bench-rpnn: $(STAMP)
 	$(BIN)/rpnn bench rpnn --out out/bench-rpnn
+
+# Regenerate the training data and retrain the shipped models into samples/models
+# (about an hour on 2 cores, resumable; see samples/models/README.md).
+models: $(STAMP)
+	RPNN=$(BIN)/rpnn bash samples/models/train.sh
 
 clean:
 	rm -rf $(VENV) out
