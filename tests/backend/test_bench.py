@@ -122,12 +122,21 @@ def test_converged_rung_is_where_more_samples_stop_paying_off():
     assert converged_rung(series, "relmse")["spp"] == 2
 
 
-def test_bench_rpnn_end_to_end(tmp_path):
+def test_bench_rpnn_end_to_end(tmp_path, capsys):
     out = tmp_path / "rpnn"
-    assert main(["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
-                 "--resolution", "12", "--reference-samples", "16", "--ladder", "1,2", "--pt-ladder", "2,4",
-                 "--threads", "2", "--out", str(out)]) == 0
+    args = ["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
+            "--resolution", "12", "--reference-samples", "16", "--ladder", "1,2", "--pt-ladder", "2,4",
+            "--threads", "2", "--out", str(out)]
+    assert main(args) == 0
     summary = json.loads((out / "bench_rpnn.json").read_text())
     model = summary["models"][0]
     assert summary["default"] == "rpnn-k5-w64" and model["spp"] in (1, 2) and model["lowest_flip_spp"] in (1, 2)
     assert model["mean_lowest_flip"] <= model["mean_flip"] and model["speedup_vs_path_tracer_at_equal_error"] > 0
+    # The reference is kept and reused by the next run into the same folder (also one
+    # kept without its render time, as the committed 16384-spp one is).
+    reference = next(out.glob("validation_0_reference_*.exr"))
+    stamp = reference.stat().st_mtime_ns
+    reference.with_suffix(".seconds").unlink()
+    capsys.readouterr()
+    assert main(args) == 0
+    assert reference.stat().st_mtime_ns == stamp and "kept from an earlier run" in capsys.readouterr().out

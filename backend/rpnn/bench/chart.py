@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import hashlib
 import json
 import math
 import tempfile
@@ -44,7 +43,7 @@ from ..render import render_path_traced
 from ..render_rpnn import MODELS, check_domain, cloud_size_mfp, render_rpnn, select_model
 from ..scene.build import build_render_scene
 from ..scene.format import SceneFile, load_scene_file
-from .common import converged_rung, scene_copy, time_to_reach
+from .common import cached_reference, converged_rung, scene_copy, time_to_reach
 
 BUNDLED = Path(__file__).resolve().parents[3] / "samples" / "bench"
 REFERENCE_SEED = 10_000
@@ -65,17 +64,13 @@ def _reference(scene_file: SceneFile, samples: int, out: Path, name: str) -> tup
     """The converged reference, reused from OUT when the scene and sample count match."""
     data = json.loads(scene_file.path.read_text())
     data.pop("render", None)
-    key = hashlib.sha256(json.dumps([data, samples, REFERENCE_SEED], sort_keys=True).encode()).hexdigest()[:16]
-    path = out / f"{name}_reference_{key}.exr"
-    seconds_path = path.with_suffix(".seconds")
-    if path.exists() and seconds_path.exists():
-        return read_exr(path), float(seconds_path.read_text())
-    result = render_path_traced(build_render_scene(scene_file), samples, REFERENCE_SEED,
-                                scene_file.render.max_bounces)
-    write_exr(path, result.rgba)
-    seconds_path.write_text(f"{result.seconds}\n")
-    write_png(out / f"{name}_reference.png", to_srgb8(result.rgba[..., :3]))
-    return result.rgba, result.seconds
+    reference, seconds = cached_reference(
+        [data, samples, REFERENCE_SEED], lambda: render_path_traced(build_render_scene(scene_file), samples,
+                                                                    REFERENCE_SEED, scene_file.render.max_bounces),
+        out, name)
+    if seconds is None:
+        raise RpnnError(f"the cached reference for {name} in '{out}' has no render time", "delete it to render again")
+    return reference, seconds
 
 
 def _plot(rows: list[dict], scene: str, title: str, path: Path) -> None:

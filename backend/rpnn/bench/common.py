@@ -1,12 +1,18 @@
-"""Helpers shared by the benchmarks: scene copies at another resolution, equal-error times."""
+"""Helpers shared by the benchmarks: scene copies at another resolution, equal-error
+times, converged references cached on disk."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
+
+from ..image_io import read_exr, to_srgb8, write_exr, write_png
+from ..render import RenderResult
 
 
 def time_to_reach(error: float, times: np.ndarray, errors: np.ndarray) -> float:
@@ -47,3 +53,23 @@ def converged_rung(series: list[dict], metric: str, tolerance: float = 1.1) -> d
     more samples stop paying off."""
     floor = min(r[metric] for r in series)
     return next(r for r in series if r[metric] <= tolerance * floor)
+
+
+def cached_reference(key: object, render: Callable[[], RenderResult], out: Path,
+                     name: str) -> tuple[np.ndarray, float | None]:
+    """A converged reference image and its render time, reused from OUT when one was
+    rendered for the same `key` (everything that determines the image, as JSON data:
+    the scene, the sample count, the seed). Converged references take minutes to an
+    hour, so benchmarks rerun against the same ones. The time is None for a reference
+    kept without one."""
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    path = out / f"{name}_reference_{digest}.exr"
+    seconds_path = path.with_suffix(".seconds")
+    if path.exists():
+        seconds = float(seconds_path.read_text()) if seconds_path.exists() else None
+        return read_exr(path), seconds
+    result = render()
+    write_exr(path, result.rgba)
+    seconds_path.write_text(f"{result.seconds}\n")
+    write_png(out / f"{name}_reference.png", to_srgb8(result.rgba[..., :3]))
+    return result.rgba, result.seconds

@@ -12,7 +12,9 @@ RPNN's time there; the table's errors are those of that rung.
 Errors are reported over the whole frame and over the cloud's pixels only (where the
 reference's alpha exceeds 0.01): the sky around a cloud is error-free for every
 method and dilutes whole-frame means by the cloud's coverage.
-Writes bench_rpnn.csv, bench_rpnn.json and one error-vs-time PNG per scene.
+Writes bench_rpnn.csv, bench_rpnn.json and one error-vs-time PNG per scene. References
+are kept in OUT (NAME_reference_KEY.exr, KEY a hash of the scene, sample count and seed)
+and reused by later runs into the same folder.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from ..commands import set_threads
 from ..compare import hdr_flip, relmse
 from ..datagen import SPLIT_SEEDS
 from ..errors import RpnnError
-from ..image_io import to_srgb8, write_exr, write_png
+from ..image_io import to_srgb8, write_png
 from ..model_io import load_model
 from ..render import render_path_traced
 from ..render_rpnn import MODELS, check_domain, render_rpnn
@@ -38,11 +40,12 @@ from ..scene.build import build_render_scene
 from ..scene.format import parse_scene
 from ..volume.procedural import CloudShape, cumulus
 from ..volume.vdb import write_float_grid
-from .common import converged_rung
+from .common import cached_reference, converged_rung
 
 RELMSE_TARGET = 0.01
 FLIP_TARGET = 0.05
 BENCH_SEED_OFFSET = 500_000  # beyond every validation shard seed as well
+REFERENCE_SEED = 10_000
 
 
 def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float, samples: int) -> dict:
@@ -120,16 +123,21 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             scene_file = parse_scene(data)
             scene = build_render_scene(scene_file)
             name = f"validation_{index}"
-            reference = render_path_traced(scene, args.reference_samples, 10_000 + index, 256)
-            write_exr(out / f"{name}_reference.exr", reference.rgba)
-            write_png(out / f"{name}_reference.png", to_srgb8(reference.rgba[..., :3]))
-            print(f"{name}: reference {args.reference_samples} spp in {reference.seconds:.1f} s", flush=True)
-            cloud = reference.rgba[..., 3] > 0.01
+            # The key leaves out the VDB's temporary path: the cloud follows from the
+            # scene's name (its index), the rest of the scene from the data.
+            key = [{**data, "volumes": [{k: v for k, v in vol.items() if k != "vdb"} for vol in data["volumes"]]},
+                   args.reference_samples, REFERENCE_SEED + index]
+            reference, seconds = cached_reference(
+                key, lambda: render_path_traced(scene, args.reference_samples, REFERENCE_SEED + index, 256), out, name)
+            took = f"rendered in {seconds:.1f} s" if seconds is not None else "kept from an earlier run"
+            print(f"{name}: reference {args.reference_samples} spp, {took}", flush=True)
+
+            cloud = reference[..., 3] > 0.01
 
             def errors(image: np.ndarray) -> dict:
-                return dict(relmse=relmse(image, reference.rgba), flip=hdr_flip(image, reference.rgba),
-                            relmse_cloud=relmse(image, reference.rgba, mask=cloud),
-                            flip_cloud=hdr_flip(image, reference.rgba, mask=cloud),
+                return dict(relmse=relmse(image, reference), flip=hdr_flip(image, reference),
+                            relmse_cloud=relmse(image, reference, mask=cloud),
+                            flip_cloud=hdr_flip(image, reference, mask=cloud),
                             coverage=float(cloud.mean()))
 
             for spp in pt_ladder:
