@@ -11,9 +11,8 @@ would get on these noisy targets, from each target's own variance).
 
 The learning rate follows a cosine from --learning-rate down to --final-learning-rate
 over all epochs (per batch, computed from the step index so a resumed run continues
-on the same curve). With a constant rate Adam's last steps keep the network's overall
-scale jittering: the shipped constant-rate models were off by -2% to +1% in mean L_i on
-their own training data, and that error is the same sign over a whole image.
+on the same curve): against a constant rate it lowered every shipped model's
+validation loss (docs/rpnn.md has the numbers).
 """
 
 from __future__ import annotations
