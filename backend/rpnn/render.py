@@ -25,15 +25,25 @@ class RenderResult:
 
 
 def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces: int,
-                       progress: Progress | None = None, batch: int = 1) -> RenderResult:
+                       progress: Progress | None = None, batch: int = 1,
+                       previous: tuple[np.ndarray, int] | None = None) -> RenderResult:
     """Mean of `samples` paths per pixel. Samples are added in passes of `batch`;
-    the image depends only on (scene, samples, seed), not on the batching."""
+    the image depends only on (scene, samples, seed), not on the batching.
+    `previous` = (image, m): the render of the first m samples with this seed; only
+    samples m..samples are traced (a reference refined without starting over)."""
     camera = scene.camera
     accum = np.zeros((camera.height, camera.width, 4), dtype=np.float64)
+    done = 0
+    if previous is not None:
+        image, done = previous
+        if image.shape != accum.shape or not 0 < done <= samples:
+            raise ValueError(f"cannot continue a {image.shape[1]}x{image.shape[0]} image of {done} samples "
+                             f"to {samples} samples at {camera.width}x{camera.height}")
+        accum += image.astype(np.float64) * done
+    first = done
     args = scene.kernel_arguments()
     cam = camera.packed()
     start = time.perf_counter()
-    done = 0
     while done < samples:
         end = min(samples, done + batch)
         render_samples(*args, cam, seed, done, end, max_bounces, accum)
@@ -41,4 +51,5 @@ def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces:
         if progress is not None:
             progress(done, samples)
     seconds = time.perf_counter() - start
-    return RenderResult((accum / samples).astype(np.float32), seconds, samples * camera.width * camera.height)
+    # seconds and paths count this call's work only
+    return RenderResult((accum / samples).astype(np.float32), seconds, (samples - first) * camera.width * camera.height)

@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 
 from rpnn.bench.chart import BUNDLED, _speedup
-from rpnn.bench.common import converged_rung
+from rpnn.bench.common import cached_reference, converged_rung
+from rpnn.bench.rpnn import reference_noise_flip
 from rpnn.bench.flicker import frame_scene, temporal_noise
 from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
 from rpnn.cli import main
+from rpnn.render import RenderResult
 from rpnn.render_rpnn import MODELS
 from rpnn.scene.format import load_scene_file
 from rpnn.volume.vdb import read_float_grid
@@ -122,6 +124,34 @@ def test_converged_rung_is_where_more_samples_stop_paying_off():
     assert converged_rung(series, "relmse")["spp"] == 2
 
 
+def test_references_are_kept_and_continued_to_more_samples(tmp_path):
+    calls = []
+
+    def render(samples, previous):
+        calls.append((samples, None if previous is None else previous[1]))
+        return RenderResult(np.full((2, 3, 4), samples, np.float32), 1.5, 0)
+
+    image, seconds = cached_reference({"scene": 1}, 4, render, tmp_path, "x")
+    assert seconds == 1.5 and image[0, 0, 0] == 4
+    assert cached_reference({"scene": 1}, 4, render, tmp_path, "x")[1] == 1.5  # kept: not rendered again
+    image, seconds = cached_reference({"scene": 1}, 16, render, tmp_path, "x")  # continues the 4-spp one
+    assert image[0, 0, 0] == 16 and seconds == 3.0  # both renders' time
+    cached_reference({"scene": 2}, 16, render, tmp_path, "x")  # another scene starts from nothing
+    assert calls == [(4, None), (16, 4), (16, None)]
+
+
+def test_reference_noise_flip_grows_with_the_noise_and_vanishes_without():
+    rng = np.random.default_rng(0)
+    signal = np.ones((32, 32, 4), np.float32)
+    signal[..., :3] = np.linspace(0.1, 1.0, 32)[None, :, None]
+    reference = signal.copy()
+    path_traced = signal.copy()
+    path_traced[..., :3] *= 1 + 0.5 * rng.standard_normal((32, 32, 1))
+    assert reference_noise_flip(signal, reference, 16, reference, 1024) == 0.0
+    floors = [reference_noise_flip(signal, path_traced, 16, reference, n) for n in (64, 1024, 16384)]
+    assert floors[0] > floors[1] > floors[2] > 0
+
+
 def test_bench_rpnn_end_to_end(tmp_path, capsys):
     out = tmp_path / "rpnn"
     args = ["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
@@ -132,6 +162,7 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     model = summary["models"][0]
     assert summary["default"] == "rpnn-k5-w64" and model["spp"] in (1, 2) and model["lowest_flip_spp"] in (1, 2)
     assert model["mean_lowest_flip"] <= model["mean_flip"] and model["speedup_vs_path_tracer_at_equal_error"] > 0
+    assert 0 < summary["clouds"][0]["reference_noise_flip"] < model["mean_lowest_flip"]
     # The reference is kept and reused by the next run into the same folder (also one
     # kept without its render time, as the committed 16384-spp one is).
     reference = next(out.glob("validation_0_reference_*.exr"))

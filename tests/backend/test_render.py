@@ -31,6 +31,15 @@ def test_same_seed_same_image_whatever_the_batching(scene):
     assert np.abs(a - c).max() > 1e-3
 
 
+def test_a_render_continued_from_its_first_samples_equals_the_full_render(scene):
+    first = render_path_traced(scene, 2, 5, 32)
+    continued = render_path_traced(scene, 6, 5, 32, previous=(first.rgba, 2))
+    np.testing.assert_allclose(continued.rgba, render_path_traced(scene, 6, 5, 32).rgba, rtol=1e-5, atol=1e-6)
+    assert continued.paths == 4 * 16 * 16  # only the missing samples were traced
+    with pytest.raises(ValueError, match="cannot continue"):
+        render_path_traced(scene, 6, 5, 32, previous=(first.rgba[:8], 2))
+
+
 def test_alpha_is_one_minus_camera_transmittance(scene):
     image = render_path_traced(scene, 64, 0, 8).rgba
     assert image[0, 0, 3] == 0.0  # corner ray misses the box

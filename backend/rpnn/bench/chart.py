@@ -65,8 +65,9 @@ def _reference(scene_file: SceneFile, samples: int, out: Path, name: str) -> tup
     data = json.loads(scene_file.path.read_text())
     data.pop("render", None)
     reference, seconds = cached_reference(
-        [data, samples, REFERENCE_SEED], lambda: render_path_traced(build_render_scene(scene_file), samples,
-                                                                    REFERENCE_SEED, scene_file.render.max_bounces),
+        [data, REFERENCE_SEED], samples,
+        lambda spp, previous: render_path_traced(build_render_scene(scene_file), spp, REFERENCE_SEED,
+                                                 scene_file.render.max_bounces, previous=previous),
         out, name)
     if seconds is None:
         raise RpnnError(f"the cached reference for {name} in '{out}' has no render time", "delete it to render again")

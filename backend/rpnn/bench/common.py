@@ -55,21 +55,35 @@ def converged_rung(series: list[dict], metric: str, tolerance: float = 1.1) -> d
     return next(r for r in series if r[metric] <= tolerance * floor)
 
 
-def cached_reference(key: object, render: Callable[[], RenderResult], out: Path,
+def cached_reference(key: object, samples: int,
+                     render: Callable[[int, tuple[np.ndarray, int] | None], RenderResult], out: Path,
                      name: str) -> tuple[np.ndarray, float | None]:
-    """A converged reference image and its render time, reused from OUT when one was
-    rendered for the same `key` (everything that determines the image, as JSON data:
-    the scene, the sample count, the seed). Converged references take minutes to an
-    hour, so benchmarks rerun against the same ones. The time is None for a reference
-    kept without one."""
+    """A converged reference of `samples` spp and its render time, kept in OUT as
+    NAME_reference_KEY_Nspp.exr. `key` is everything else that determines the image,
+    as JSON data (the scene, the seed). Converged references take minutes to hours, so
+    benchmarks rerun against kept ones, and asking for more samples than a kept
+    reference has continues the largest one: render(samples, (image, its samples))
+    traces only the missing samples (rpnn.render.render_path_traced's `previous`).
+    The time is None when a reference was kept without one."""
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
-    path = out / f"{name}_reference_{digest}.exr"
-    seconds_path = path.with_suffix(".seconds")
+    stem = f"{name}_reference_{digest}"
+
+    def seconds_of(path: Path) -> float | None:
+        seconds_path = path.with_suffix(".seconds")
+        return float(seconds_path.read_text()) if seconds_path.exists() else None
+
+    path = out / f"{stem}_{samples}spp.exr"
     if path.exists():
-        seconds = float(seconds_path.read_text()) if seconds_path.exists() else None
-        return read_exr(path), seconds
-    result = render()
+        return read_exr(path), seconds_of(path)
+    kept = {int(p.stem[len(stem) + 1:-3]): p for p in out.glob(f"{stem}_*spp.exr")
+            if p.stem[len(stem) + 1:-3].isdigit()}
+    fewer = max((n for n in kept if n < samples), default=None)
+    previous = (read_exr(kept[fewer]), fewer) if fewer is not None else None
+    result = render(samples, previous)
+    earlier = seconds_of(kept[fewer]) if fewer is not None else 0.0
+    seconds = None if earlier is None else earlier + result.seconds
     write_exr(path, result.rgba)
-    seconds_path.write_text(f"{result.seconds}\n")
+    if seconds is not None:
+        path.with_suffix(".seconds").write_text(f"{seconds}\n")
     write_png(out / f"{name}_reference.png", to_srgb8(result.rgba[..., :3]))
-    return result.rgba, result.seconds
+    return result.rgba, seconds

@@ -12,6 +12,8 @@ RPNN's time there; the table's errors are those of that rung.
 Errors are reported over the whole frame and over the cloud's pixels only (where the
 reference's alpha exceeds 0.01): the sky around a cloud is error-free for every
 method and dilutes whole-frame means by the cloud's coverage.
+Per cloud it also estimates the FLIP of the reference's own noise (reference_noise_flip):
+the floor under every FLIP measured against that reference.
 Writes bench_rpnn.csv, bench_rpnn.json and one error-vs-time PNG per scene. References
 are kept in OUT (NAME_reference_KEY.exr, KEY a hash of the scene, sample count and seed)
 and reused by later runs into the same folder.
@@ -96,6 +98,20 @@ def _plot(rows: list[dict], scene: str, path: Path) -> None:
     plt.close(fig)
 
 
+def reference_noise_flip(signal: np.ndarray, path_traced: np.ndarray, path_traced_samples: int,
+                         reference: np.ndarray, reference_samples: int) -> float:
+    """Estimated FLIP between the reference and the noise-free image: the path tracer's
+    noise (its image minus the reference), scaled to the reference's sample count
+    (standard deviation ~ 1/sqrt(spp)), added to a smooth image of the same cloud
+    (`signal`: a converged RPNN render) and compared with it. FLIP keeps seeing Monte
+    Carlo noise long after relMSE calls a reference converged; this is the part of
+    every measured FLIP that no renderer can remove."""
+    noise = (path_traced[..., :3] - reference[..., :3]) * math.sqrt(path_traced_samples / reference_samples)
+    noisy = signal.copy()
+    noisy[..., :3] = np.maximum(signal[..., :3] + noise, 0.0)
+    return hdr_flip(noisy, signal)
+
+
 def _pt_time_for(error: float, pt_rows: list[dict]) -> float:
     """Time for the path tracer to reach `error`, from relMSE x time ~ constant (the
     mean of its two highest rungs)."""
@@ -117,6 +133,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
     if len(set(names)) != len(names):
         raise RpnnError(f"model names are not unique: {names}", "give each model file its own name")
     rows: list[dict] = []
+    clouds: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         for index in range(args.clouds):
             data = validation_scene(index, Path(tmp), args.resolution, args.cloud_size_mfp, args.reference_samples)
@@ -125,10 +142,12 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             name = f"validation_{index}"
             # The key leaves out the VDB's temporary path: the cloud follows from the
             # scene's name (its index), the rest of the scene from the data.
-            key = [{**data, "volumes": [{k: v for k, v in vol.items() if k != "vdb"} for vol in data["volumes"]]},
-                   args.reference_samples, REFERENCE_SEED + index]
+            volumes = [{k: v for k, v in vol.items() if k != "vdb"} for vol in data["volumes"]]
+            key = [{**data, "volumes": volumes, "render": None}, REFERENCE_SEED + index]
             reference, seconds = cached_reference(
-                key, lambda: render_path_traced(scene, args.reference_samples, REFERENCE_SEED + index, 256), out, name)
+                key, args.reference_samples,
+                lambda spp, previous: render_path_traced(scene, spp, REFERENCE_SEED + index, 256, previous=previous),
+                out, name)
             took = f"rendered in {seconds:.1f} s" if seconds is not None else "kept from an earlier run"
             print(f"{name}: reference {args.reference_samples} spp, {took}", flush=True)
 
@@ -144,6 +163,8 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                 result = render_path_traced(scene, spp, index, 256)
                 rows.append(dict(scene=name, label="path tracer", model="", weights=0, spp=spp,
                                  seconds=result.seconds, **errors(result.rgba)))
+            path_traced = result.rgba  # the ladder's top rung
+            best_rpnn = (math.inf, None)  # (FLIP, image) of the best top-rung RPNN image
             for (path, model), model_name in zip(loaded, names):
                 check_domain(model, scene_file, scene)
                 weights = sum(p.numel() for p in model.network.parameters())
@@ -158,12 +179,18 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                           f"{r['flip']:.4f}; cloud only ({r['coverage']:.0%} of the frame): relMSE "
                           f"{r['relmse_cloud']:.4g} FLIP {r['flip_cloud']:.4f}", flush=True)
                 write_png(out / f"{name}_{model_name}.png", to_srgb8(result.rgba[..., :3]))
+                best_rpnn = min(best_rpnn, (rows[-1]["flip"], result.rgba), key=lambda b: b[0])
+            clouds.append({"scene": name, "reference_samples": args.reference_samples, "reference_noise_flip":
+                           reference_noise_flip(best_rpnn[1], path_traced, pt_ladder[-1], reference,
+                                                args.reference_samples)})
+            print(f"  FLIP of the reference's own noise (estimate): {clouds[-1]['reference_noise_flip']:.4f}",
+                  flush=True)
             _plot(rows, name, out / f"{name}.png")
     with open(out / "bench_rpnn.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    summary = {"relmse_target": RELMSE_TARGET, "flip_target": FLIP_TARGET, "models": []}
+    summary = {"relmse_target": RELMSE_TARGET, "flip_target": FLIP_TARGET, "clouds": clouds, "models": []}
     for model_name in names:
         finals, speedups, denoised, best_flips = [], [], [], []
         for index in range(args.clouds):
@@ -206,5 +233,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
               f"({m['mean_relmse_without_reference_noise']:.2g})  {m['mean_flip']:.4f}  {m['mean_relmse_cloud']:.4g}  "
               f"{m['mean_flip_cloud']:.4f}  {m['mean_seconds']:7.2f}  {m['speedup_vs_path_tracer_at_equal_error']:.1f}x"
               f"  {m['mean_lowest_flip']:.4f} ({m['lowest_flip_spp']})")
+    floors = ", ".join(f"{c['scene']} {c['reference_noise_flip']:.4f}" for c in clouds)
+    print(f"FLIP of the references' own noise (estimate): {floors}")
     print(f"default: {summary['default']} ({summary['default_reason']}); the renderer's default width is "
           f"rpnn.render_rpnn.DEFAULT_WIDTH")
