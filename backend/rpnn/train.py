@@ -69,7 +69,8 @@ def noise_floor(target: torch.Tensor, half_width: torch.Tensor) -> float:
 
 
 def learning_rate(step: int, total_steps: int, initial: float, final: float) -> float:
-    """Cosine decay from `initial` at the first step (0) to `final` at the last (total_steps - 1)."""
+    """Cosine decay from `initial` at the first step (0) to `final` at the last
+    (total_steps - 1); a single step gets `initial`."""
     progress = min(step / max(total_steps - 1, 1), 1.0)
     return final + 0.5 * (initial - final) * (1.0 + math.cos(math.pi * progress))
 

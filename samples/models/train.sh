@@ -25,6 +25,7 @@ LADDER=${LADDER:-"5:64:30 6:64:30 7:32:40 7:64:40 7:128:40"}
 "$RPNN" datagen "$WORK/data/validation" --split validation --shards "$VALIDATION_SHARDS" $DATAGEN_ARGS
 
 mkdir -p "$INSTALL"
+cp "$WORK/data/train/datagen.json" "$INSTALL/datagen.json"
 for entry in $LADDER; do
     IFS=: read -r levels width epochs <<< "$entry"
     name="rpnn-k$levels-w$width"
@@ -37,5 +38,4 @@ for entry in $LADDER; do
     cp "$WORK/$name/loss.png" "$INSTALL/$name.loss.png"
     cp "$WORK/$name.train.log" "$INSTALL/$name.train.log"
 done
-cp "$WORK/data/train/datagen.json" "$INSTALL/datagen.json"
 echo "models in $INSTALL; measure them with: $RPNN bench rpnn --models $INSTALL/rpnn-*.safetensors"

@@ -128,16 +128,27 @@ def test_references_are_kept_and_continued_to_more_samples(tmp_path):
     calls = []
 
     def render(samples, previous):
+        """An image whose value is its sample count; a continuation checks it got the
+        image it continues."""
+        if previous is not None:
+            image, done = previous
+            assert np.all(image == done)
         calls.append((samples, None if previous is None else previous[1]))
         return RenderResult(np.full((2, 3, 4), samples, np.float32), 1.5, 0)
 
     image, seconds = cached_reference({"scene": 1}, 4, render, tmp_path, "x")
     assert seconds == 1.5 and image[0, 0, 0] == 4
     assert cached_reference({"scene": 1}, 4, render, tmp_path, "x")[1] == 1.5  # kept: not rendered again
-    image, seconds = cached_reference({"scene": 1}, 16, render, tmp_path, "x")  # continues the 4-spp one
-    assert image[0, 0, 0] == 16 and seconds == 3.0  # both renders' time
+    cached_reference({"scene": 1}, 8, render, tmp_path, "x")
+    image, seconds = cached_reference({"scene": 1}, 16, render, tmp_path, "x")  # continues the largest, 8
+    assert image[0, 0, 0] == 16 and seconds == 4.5  # all three renders' time
     cached_reference({"scene": 2}, 16, render, tmp_path, "x")  # another scene starts from nothing
-    assert calls == [(4, None), (16, 4), (16, None)]
+    assert calls == [(4, None), (8, 4), (16, 8), (16, None)]
+    # A reference kept without its time still serves, and what builds on it has no time.
+    for seconds_file in tmp_path.glob("x_reference_*_16spp.seconds"):
+        seconds_file.unlink()
+    assert cached_reference({"scene": 1}, 16, render, tmp_path, "x")[1] is None
+    assert cached_reference({"scene": 1}, 32, render, tmp_path, "x")[1] is None
 
 
 def test_reference_noise_flip_grows_with_the_noise_and_vanishes_without():
@@ -170,4 +181,4 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     reference.with_suffix(".seconds").unlink()
     capsys.readouterr()
     assert main(args) == 0
-    assert reference.stat().st_mtime_ns == stamp and "kept from an earlier run" in capsys.readouterr().out
+    assert reference.stat().st_mtime_ns == stamp and "render time not kept" in capsys.readouterr().out

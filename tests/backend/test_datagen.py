@@ -114,7 +114,11 @@ def test_the_documented_training_command_builds_installable_models(tmp_path):
         assert (model.network.config.levels, model.network.config.width) == (levels, width)
         assert "validation" in (tmp_path / "models" / f"{name}.train.log").read_text()
     assert json.loads((tmp_path / "models" / "datagen.json").read_text())["resolution"] == 24
-    # A failing step stops the script with its exit status (nothing half-installed).
-    env["LADDER"] = "0:8:1"
-    assert subprocess.run(["bash", str(repo / "samples/models/train.sh")], env=env,
-                          capture_output=True).returncode != 0
+    # A failing `rpnn train` stops the script before anything is installed, though its
+    # output goes through a pipe and an older model sits in WORK: here the trainer
+    # refuses to resume a checkpoint with other settings.
+    installed = (tmp_path / "models" / "rpnn-k2-w8.safetensors").read_bytes()
+    env["TRAIN_ARGS"] = "--batch 4"
+    run = subprocess.run(["bash", str(repo / "samples/models/train.sh")], env=env, capture_output=True, text=True)
+    assert run.returncode != 0 and "other settings" in run.stderr
+    assert (tmp_path / "models" / "rpnn-k2-w8.safetensors").read_bytes() == installed

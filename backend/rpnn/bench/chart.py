@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import math
 import tempfile
@@ -60,18 +61,19 @@ def _ladder(text: str, option: str) -> list[int]:
     return ladder
 
 
-def _reference(scene_file: SceneFile, samples: int, out: Path, name: str) -> tuple[np.ndarray, float]:
-    """The converged reference, reused from OUT when the scene and sample count match."""
+def _reference(scene_file: SceneFile, samples: int, out: Path, name: str) -> tuple[np.ndarray, float | None]:
+    """The converged reference, kept in OUT and reused (or continued to more samples)
+    while the scene, its VDB contents and the bounce limit stay the same."""
     data = json.loads(scene_file.path.read_text())
     data.pop("render", None)
-    reference, seconds = cached_reference(
-        [data, REFERENCE_SEED], samples,
-        lambda spp, previous: render_path_traced(build_render_scene(scene_file), spp, REFERENCE_SEED,
-                                                 scene_file.render.max_bounces, previous=previous),
+    for volume in data["volumes"]:  # the grid's contents, not where this checkout keeps it
+        volume["vdb"] = hashlib.sha256(Path(volume["vdb"]).read_bytes()).hexdigest()
+    max_bounces = scene_file.render.max_bounces
+    return cached_reference(
+        [data, REFERENCE_SEED, max_bounces], samples,
+        lambda spp, previous: render_path_traced(build_render_scene(scene_file), spp, REFERENCE_SEED, max_bounces,
+                                                 previous=previous),
         out, name)
-    if seconds is None:
-        raise RpnnError(f"the cached reference for {name} in '{out}' has no render time", "delete it to render again")
-    return reference, seconds
 
 
 def _plot(rows: list[dict], scene: str, title: str, path: Path) -> None:

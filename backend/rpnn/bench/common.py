@@ -11,6 +11,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..image_io import read_exr, to_srgb8, write_exr, write_png
 from ..render import RenderResult
 
@@ -58,13 +59,14 @@ def converged_rung(series: list[dict], metric: str, tolerance: float = 1.1) -> d
 def cached_reference(key: object, samples: int,
                      render: Callable[[int, tuple[np.ndarray, int] | None], RenderResult], out: Path,
                      name: str) -> tuple[np.ndarray, float | None]:
-    """A converged reference of `samples` spp and its render time, kept in OUT as
-    NAME_reference_KEY_Nspp.exr. `key` is everything else that determines the image,
-    as JSON data (the scene, the seed). Converged references take minutes to hours, so
-    benchmarks rerun against kept ones, and asking for more samples than a kept
-    reference has continues the largest one: render(samples, (image, its samples))
-    traces only the missing samples (rpnn.render.render_path_traced's `previous`).
-    The time is None when a reference was kept without one."""
+    """A converged reference of `samples` spp and the seconds spent rendering it, kept
+    in OUT as NAME_reference_KEY_Nspp.exr (+ .seconds). KEY hashes `key`: everything
+    but the sample count that determines the image, as JSON data (scene, seed, bounce
+    limit). Converged references take minutes to hours, so benchmarks rerun against
+    kept ones, and asking for more samples than a kept reference has continues the
+    largest one: render(samples, (image, its samples)) traces only the missing samples
+    (rpnn.render.render_path_traced's `previous`). The time is None when a reference
+    it builds on was kept without one."""
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     stem = f"{name}_reference_{digest}"
 
@@ -82,8 +84,9 @@ def cached_reference(key: object, samples: int,
     result = render(samples, previous)
     earlier = seconds_of(kept[fewer]) if fewer is not None else 0.0
     seconds = None if earlier is None else earlier + result.seconds
+    if seconds is not None:  # before the image: an image is never kept with a time missing by accident
+        with atomic_path(path.with_suffix(".seconds")) as tmp:
+            tmp.write_text(f"{seconds}\n")
     write_exr(path, result.rgba)
-    if seconds is not None:
-        path.with_suffix(".seconds").write_text(f"{seconds}\n")
     write_png(out / f"{name}_reference.png", to_srgb8(result.rgba[..., :3]))
     return result.rgba, seconds

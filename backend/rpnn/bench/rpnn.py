@@ -15,8 +15,8 @@ method and dilutes whole-frame means by the cloud's coverage.
 Per cloud it also estimates the FLIP of the reference's own noise (reference_noise_flip):
 the floor under every FLIP measured against that reference.
 Writes bench_rpnn.csv, bench_rpnn.json and one error-vs-time PNG per scene. References
-are kept in OUT (NAME_reference_KEY.exr, KEY a hash of the scene, sample count and seed)
-and reused by later runs into the same folder.
+are kept in OUT (NAME_reference_KEY_Nspp.exr, KEY a hash of the scene and seed) and
+reused by later runs into the same folder, or continued when more samples are asked for.
 """
 
 from __future__ import annotations
@@ -101,12 +101,13 @@ def _plot(rows: list[dict], scene: str, path: Path) -> None:
 def reference_noise_flip(signal: np.ndarray, path_traced: np.ndarray, path_traced_samples: int,
                          reference: np.ndarray, reference_samples: int) -> float:
     """Estimated FLIP between the reference and the noise-free image: the path tracer's
-    noise (its image minus the reference), scaled to the reference's sample count
-    (standard deviation ~ 1/sqrt(spp)), added to a smooth image of the same cloud
+    noise (its image minus the reference, variance s^2 (1/p + 1/R)), scaled to the
+    reference's variance s^2 / R, added to a smooth image of the same cloud
     (`signal`: a converged RPNN render) and compared with it. FLIP keeps seeing Monte
     Carlo noise long after relMSE calls a reference converged; this is the part of
     every measured FLIP that no renderer can remove."""
-    noise = (path_traced[..., :3] - reference[..., :3]) * math.sqrt(path_traced_samples / reference_samples)
+    p, r = path_traced_samples, reference_samples
+    noise = (path_traced[..., :3] - reference[..., :3]) * math.sqrt(p / (p + r))
     noisy = signal.copy()
     noisy[..., :3] = np.maximum(signal[..., :3] + noise, 0.0)
     return hdr_flip(noisy, signal)
@@ -148,8 +149,8 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                 key, args.reference_samples,
                 lambda spp, previous: render_path_traced(scene, spp, REFERENCE_SEED + index, 256, previous=previous),
                 out, name)
-            took = f"rendered in {seconds:.1f} s" if seconds is not None else "kept from an earlier run"
-            print(f"{name}: reference {args.reference_samples} spp, {took}", flush=True)
+            took = f"{seconds:.0f} s of rendering" if seconds is not None else "render time not kept"
+            print(f"{name}: reference {args.reference_samples} spp ({took})", flush=True)
 
             cloud = reference[..., 3] > 0.01
 
