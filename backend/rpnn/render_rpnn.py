@@ -56,8 +56,9 @@ MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
 # query each, and the direct sun is the RPNN's main remaining noise (measured in
 # `rpnn bench chart`).
 DIRECT_SAMPLES = 8
-# The default width: the smallest shipped model that meets the accuracy target in
-# `rpnn bench rpnn` (or, if none does, the most accurate); see samples/models/README.md.
+# The default width: the smallest shipped model that meets the accuracy targets in
+# `rpnn bench rpnn`, or, as now, the most accurate by relMSE when none meets them on
+# every validation cloud; see samples/models/README.md.
 DEFAULT_WIDTH = 64
 
 
