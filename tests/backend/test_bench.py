@@ -174,6 +174,8 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     assert summary["default"] == "rpnn-k5-w64" and model["spp"] in (1, 2) and model["lowest_flip_spp"] in (1, 2)
     assert model["mean_lowest_flip"] <= model["mean_flip"] and model["speedup_vs_path_tracer_at_equal_error"] > 0
     assert 0 < summary["clouds"][0]["reference_noise_flip"] < model["mean_lowest_flip"]
+    noise = summary["clouds"][0]["reference_noise_relmse"]
+    assert model["mean_relmse_without_reference_noise"] == pytest.approx(max(model["mean_relmse"] - noise, 0.0))
     # The reference is kept and reused by the next run into the same folder (also one
     # kept without its render time, as the committed 16384-spp one is).
     reference = next(out.glob("validation_0_reference_*.exr"))

@@ -165,6 +165,10 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                 rows.append(dict(scene=name, label="path tracer", model="", weights=0, spp=spp,
                                  seconds=result.seconds, **errors(result.rgba)))
             path_traced = result.rgba  # the ladder's top rung
+            # The reference is itself noisy: relMSE x spp of the path tracer over the
+            # reference's samples is its expected contribution to every measured relMSE.
+            pt_rows = rows[-len(pt_ladder):]
+            reference_noise = float(np.mean([r["relmse"] * r["spp"] for r in pt_rows])) / args.reference_samples
             best_rpnn = (math.inf, None)  # (FLIP, image) of the best top-rung RPNN image
             for (path, model), model_name in zip(loaded, names):
                 check_domain(model, scene_file, scene)
@@ -181,7 +185,8 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                           f"{r['relmse_cloud']:.4g} FLIP {r['flip_cloud']:.4f}", flush=True)
                 write_png(out / f"{name}_{model_name}.png", to_srgb8(result.rgba[..., :3]))
                 best_rpnn = min(best_rpnn, (rows[-1]["flip"], result.rgba), key=lambda b: b[0])
-            clouds.append({"scene": name, "reference_samples": args.reference_samples, "reference_noise_flip":
+            clouds.append({"scene": name, "reference_samples": args.reference_samples,
+                           "reference_noise_relmse": reference_noise, "reference_noise_flip":
                            reference_noise_flip(best_rpnn[1], path_traced, pt_ladder[-1], reference,
                                                 args.reference_samples)})
             print(f"  FLIP of the reference's own noise (estimate): {clouds[-1]['reference_noise_flip']:.4f}",
@@ -202,10 +207,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             pt_rows = [r for r in rows if r["scene"] == name and r["label"] == "path tracer"]
             finals.append(final)
             speedups.append(_pt_time_for(final["relmse"], pt_rows) / final["seconds"])
-            # The reference is itself noisy: relMSE x spp of the path tracer over the
-            # reference's samples is its expected contribution to every measured error.
-            reference_noise = np.mean([r["relmse"] * r["spp"] for r in pt_rows]) / args.reference_samples
-            denoised.append(max(final["relmse"] - reference_noise, 0.0))
+            denoised.append(max(final["relmse"] - clouds[index]["reference_noise_relmse"], 0.0))
         entry = {"model": model_name, "weights": finals[0]["weights"], "spp": finals[0]["spp"],
                  "mean_relmse": float(np.mean([f["relmse"] for f in finals])),
                  "mean_relmse_without_reference_noise": float(np.mean(denoised)),
