@@ -37,6 +37,11 @@ from .network import NetworkConfig, RadiancePredictor, log_loss
 from .ood import DescriptorDistribution, fit_distribution
 
 
+# Settings that change what L_i or the descriptor means; the path and point counts and
+# the cloud distribution only change how noisy or varied the samples are.
+TARGET_DEFINING_SETTINGS = ("albedo", "phase_g", "max_bounces", "base_spacing_mfp")
+
+
 def _atomic_save_tensors(tensors: dict, path: Path) -> None:
     with atomic_path(path) as tmp:
         save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp))
@@ -159,11 +164,18 @@ def train_command(args: argparse.Namespace) -> None:
         data = load_shards(args.data, args.levels)
         validation = load_shards(args.validation, args.levels)
         datagen = json.loads((Path(args.data) / "datagen.json").read_text())
+        validation_datagen = json.loads((Path(args.validation) / "datagen.json").read_text())
     except FileNotFoundError as exc:
         raise RpnnError(str(exc), "generate data with `rpnn datagen` first") from exc
-    if data["densities"].shape[1] < args.levels:
-        raise RpnnError(f"the data has {data['densities'].shape[1]} descriptor levels, --levels is {args.levels}",
-                        "train with fewer levels or regenerate the data")
+    differing = [key for key in TARGET_DEFINING_SETTINGS if datagen.get(key) != validation_datagen.get(key)]
+    if differing:
+        raise RpnnError(f"the training and validation data were made with different {', '.join(differing)}: "
+                        f"{ {k: datagen.get(k) for k in differing} } vs { {k: validation_datagen.get(k) for k in differing} }",
+                        "generate both with the same settings (only the path and point counts may differ)")
+    for name, split in (("training", data), ("validation", validation)):
+        if split["densities"].shape[1] < args.levels:
+            raise RpnnError(f"the {name} data has {split['densities'].shape[1]} descriptor levels, "
+                            f"--levels is {args.levels}", "train with fewer levels or regenerate the data")
     # The epoch count shapes the learning-rate curve, so a resumed run must keep it.
     settings = {"levels": args.levels, "width": args.width, "batch": args.batch, "epochs": args.epochs,
                 "learning_rate": args.learning_rate, "final_learning_rate": args.final_learning_rate,

@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,22 @@ def test_learning_rate_decays_on_a_cosine_from_initial_to_final():
     assert rates[50] == pytest.approx(0.5 * (1e-3 + 1e-5))
     assert all(a > b for a, b in zip(rates, rates[1:]))
     assert learning_rate(7, 100, 1e-3, 1e-3) == pytest.approx(1e-3)  # final = initial: constant
+
+
+def test_training_refuses_validation_data_of_other_physics(tmp_path, capsys):
+    """Validation data may use more paths per point (less noise), not another albedo or fewer levels."""
+    generate(tmp_path / "train", "train", 1, TINY)
+    generate(tmp_path / "precise", "validation", 1, replace(TINY, paths_per_point=64))
+    generate(tmp_path / "other", "validation", 1, replace(TINY, albedo=0.9))
+    train = ["train", str(tmp_path / "train"), "--levels", "3", "--width", "4", "--epochs", "1", "--batch", "8"]
+    assert main([*train[:2], str(tmp_path / "precise"), str(tmp_path / "a"), *train[2:]]) == 0
+    assert main([*train[:2], str(tmp_path / "other"), str(tmp_path / "b"), *train[2:]]) == 2
+    error = capsys.readouterr().err
+    assert "different albedo" in error and "0.9" in error
+    assert not (tmp_path / "b" / "model.safetensors").exists()
+    generate(tmp_path / "shallow", "validation", 1, replace(TINY, levels=2))
+    assert main([*train[:2], str(tmp_path / "shallow"), str(tmp_path / "c"), *train[2:]]) == 2
+    assert "validation data has 2 descriptor levels, --levels is 3" in capsys.readouterr().err
 
 
 def test_the_documented_training_command_builds_installable_models(tmp_path):
