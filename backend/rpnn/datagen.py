@@ -15,11 +15,12 @@ validation use disjoint cloud seeds.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
@@ -37,6 +38,7 @@ from .volume.grid import Medium
 from .volume.procedural import cumulus, random_cloud_shape
 
 SPLIT_SEEDS = {"train": 0, "validation": 1_000_003}
+MAX_CLOUD_DRAWS = 10
 
 
 @dataclass(frozen=True)
@@ -68,16 +70,17 @@ def _cloud(config: DatagenConfig, rng: np.random.Generator) -> Medium:
                   size_mfp / extent, np.full(3, config.albedo), henyey_greenstein(config.phase_g))
 
 
-def _sample_points(scene: RenderScene, count: int, rng: np.random.Generator, seed: int):
-    """Free-flight points along random rays entering the cloud's bounding sphere."""
+def _sample_points(scene: RenderScene, count: int, rng: np.random.Generator, seed: int,
+                   attempts: Iterator[int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """Free-flight points along random rays entering the cloud's bounding sphere, or None
+    when fewer than one ray in 200 hits the cloud. `attempts` numbers the rays' random
+    streams, shared across the clouds drawn for one shard."""
     values, majorants, rows, _, _ = scene.kernel_arguments()
     lo, hi = scene.media[0].world_bounds()
     center = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo))
     points, directions = [], []
-    attempt = 0
-    while len(points) < count:
-        attempt += 1
+    for attempt in itertools.islice(attempts, 200 * count):
         d = rng.normal(size=3)
         d /= np.linalg.norm(d)
         u, v = np.linalg.svd(d[None, :])[2][1:]  # two unit vectors perpendicular to d
@@ -89,9 +92,9 @@ def _sample_points(scene: RenderScene, count: int, rng: np.random.Generator, see
         if hit >= 0:
             points.append(origin + t * d)
             directions.append(d)
-        if attempt > 200 * count:
-            raise RuntimeError("training cloud is almost empty: no rays collide")
-    return np.array(points), np.array(directions)
+            if len(points) == count:
+                return np.array(points), np.array(directions)
+    return None
 
 
 def _random_directions(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -102,9 +105,18 @@ def _random_directions(rng: np.random.Generator, n: int) -> np.ndarray:
 def generate_shard(config: DatagenConfig, split: str, index: int) -> dict[str, torch.Tensor]:
     seed = SPLIT_SEEDS[split] + index
     rng = np.random.default_rng(seed)
-    medium = _cloud(config, rng)
-    scene = RenderScene([medium], np.zeros((0, 7)), np.zeros(3), camera=None)
-    points, view = _sample_points(scene, config.points_per_shard, rng, seed)
+    # A random shape can leave the grid nearly empty (blobs spread out of it, about one
+    # shard in 2000): draw another from the same generator, so other shards stay as they were.
+    attempts = itertools.count(1)
+    for _ in range(MAX_CLOUD_DRAWS):
+        medium = _cloud(config, rng)
+        scene = RenderScene([medium], np.zeros((0, 7)), np.zeros(3), camera=None)
+        sampled = _sample_points(scene, config.points_per_shard, rng, seed, attempts)
+        if sampled is not None:
+            break
+    else:
+        raise RuntimeError(f"{split} shard {index}: {MAX_CLOUD_DRAWS} random clouds in a row were almost empty")
+    points, view = sampled
     toward_light = _random_directions(rng, len(points))
     point_suns = np.stack([pack_suns([Sun(-l, np.ones(3), 0.0)]) for l in toward_light])
     estimate = estimate_inscattered(scene, points, view, np.tile(medium.phase, (len(points), 1)),

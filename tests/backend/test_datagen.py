@@ -1,10 +1,10 @@
 """Training data: shards are deterministic, resumable, and hold what the trainer needs."""
 
+import dataclasses
 import json
 import os
 import subprocess
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +12,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from rpnn import datagen
 from rpnn.cli import main
 from rpnn.datagen import DatagenConfig, generate, generate_shard, load_shards, shard_path
 from rpnn.model_io import load_model
@@ -36,6 +37,29 @@ def test_validation_clouds_differ_from_training_clouds():
     train = generate_shard(TINY, "train", 0)
     validation = generate_shard(TINY, "validation", 0)
     assert not torch.equal(train["densities"], validation["densities"])
+
+
+def test_a_nearly_empty_cloud_is_redrawn(monkeypatch):
+    """A random shape can miss the grid; the shard draws another cloud instead of failing."""
+    draw = datagen._cloud
+    drawn = []
+
+    def first_one_empty(config, rng):
+        medium = draw(config, rng)
+        if not drawn:
+            medium = dataclasses.replace(medium, values=torch.zeros_like(medium.values))
+        drawn.append(medium)
+        return medium
+
+    monkeypatch.setattr(datagen, "_cloud", first_one_empty)
+    shard = generate_shard(TINY, "train", 2)
+    assert len(drawn) == 2 and shard["densities"].shape[0] == TINY.points_per_shard
+    assert (shard["densities"].float().amax(dim=(1, 2)) > 0).all()
+    assert float(shard["cloud_size_mfp"][0]) == pytest.approx(drawn[1].extinction * 2.0)
+    monkeypatch.setattr(datagen, "_cloud", lambda config, rng: dataclasses.replace(
+        draw(config, rng), values=torch.zeros((8, 8, 8))))
+    with pytest.raises(RuntimeError, match="train shard 2: 10 random clouds in a row were almost empty"):
+        generate_shard(TINY, "train", 2)
 
 
 def test_generation_is_resumable_and_refuses_mixed_settings(tmp_path):
@@ -104,15 +128,15 @@ def test_learning_rate_decays_on_a_cosine_from_initial_to_final():
 def test_training_refuses_validation_data_of_other_physics(tmp_path, capsys):
     """Validation data may use more paths per point (less noise), not another albedo or fewer levels."""
     generate(tmp_path / "train", "train", 1, TINY)
-    generate(tmp_path / "precise", "validation", 1, replace(TINY, paths_per_point=64))
-    generate(tmp_path / "other", "validation", 1, replace(TINY, albedo=0.9))
+    generate(tmp_path / "precise", "validation", 1, dataclasses.replace(TINY, paths_per_point=64))
+    generate(tmp_path / "other", "validation", 1, dataclasses.replace(TINY, albedo=0.9))
     train = ["train", str(tmp_path / "train"), "--levels", "3", "--width", "4", "--epochs", "1", "--batch", "8"]
     assert main([*train[:2], str(tmp_path / "precise"), str(tmp_path / "a"), *train[2:]]) == 0
     assert main([*train[:2], str(tmp_path / "other"), str(tmp_path / "b"), *train[2:]]) == 2
     error = capsys.readouterr().err
     assert "different albedo" in error and "0.9" in error
     assert not (tmp_path / "b" / "model.safetensors").exists()
-    generate(tmp_path / "shallow", "validation", 1, replace(TINY, levels=2))
+    generate(tmp_path / "shallow", "validation", 1, dataclasses.replace(TINY, levels=2))
     assert main([*train[:2], str(tmp_path / "shallow"), str(tmp_path / "c"), *train[2:]]) == 2
     assert "validation data has 2 descriptor levels, --levels is 3" in capsys.readouterr().err
 
