@@ -105,8 +105,9 @@ def _random_directions(rng: np.random.Generator, n: int) -> np.ndarray:
 def generate_shard(config: DatagenConfig, split: str, index: int) -> dict[str, torch.Tensor]:
     seed = SPLIT_SEEDS[split] + index
     rng = np.random.default_rng(seed)
-    # A random shape can leave the grid nearly empty (blobs spread out of it, about one
-    # shard in 2000): draw another from the same generator, so other shards stay as they were.
+    # A random shape can leave the grid nearly empty (its blobs spread out of it; one of the
+    # first 2400 training shards): draw another from the same generator, so other shards
+    # stay as they were.
     attempts = itertools.count(1)
     for _ in range(MAX_CLOUD_DRAWS):
         medium = _cloud(config, rng)

@@ -169,9 +169,12 @@ def train_command(args: argparse.Namespace) -> None:
         raise RpnnError(str(exc), "generate data with `rpnn datagen` first") from exc
     differing = [key for key in TARGET_DEFINING_SETTINGS if datagen.get(key) != validation_datagen.get(key)]
     if differing:
+        training_values = {k: datagen.get(k) for k in differing}
+        validation_values = {k: validation_datagen.get(k) for k in differing}
         raise RpnnError(f"the training and validation data were made with different {', '.join(differing)}: "
-                        f"{ {k: datagen.get(k) for k in differing} } vs { {k: validation_datagen.get(k) for k in differing} }",
-                        "generate both with the same settings (only the path and point counts may differ)")
+                        f"{training_values} vs {validation_values}",
+                        f"generate both with the same {', '.join(differing)} (path and point counts and the "
+                        "cloud sizes may differ)")
     for name, split in (("training", data), ("validation", validation)):
         if split["densities"].shape[1] < args.levels:
             raise RpnnError(f"the {name} data has {split['densities'].shape[1]} descriptor levels, "
