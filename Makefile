@@ -38,8 +38,11 @@ extension: $(STAMP)
 	$(BIN)/python $(BL_EXT) validate .
 	$(BIN)/python $(BL_EXT) build --source-dir . --output-dir out/extension
 
+# --rootdir: the checkout's own __init__.py (the extension's entry point) would make
+# pytest import the checkout as a package, which fails when its folder name is not
+# a Python identifier (a clone into ci-clone/, say).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q --rootdir=tests tests
 
 bench-pt: $(STAMP)
 	$(BIN)/rpnn bench pt --out out/bench-pt
