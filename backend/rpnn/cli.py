@@ -92,6 +92,7 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--final-learning-rate", type=float, default=1e-5,
                        help="the rate at the last step (cosine decay; equal to --learning-rate for a constant rate)")
     train.add_argument("--epochs", type=_positive_int, default=20)
+    train.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the batch order")
     train.add_argument("--minutes", type=float, help="stop after this much training time (resumable)")
     train.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
 

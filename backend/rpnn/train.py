@@ -182,8 +182,8 @@ def train_command(args: argparse.Namespace) -> None:
     # The epoch count shapes the learning-rate curve, so a resumed run must keep it.
     settings = {"levels": args.levels, "width": args.width, "batch": args.batch, "epochs": args.epochs,
                 "learning_rate": args.learning_rate, "final_learning_rate": args.final_learning_rate,
-                "data": str(args.data), "validation": str(args.validation)}
-    torch.manual_seed(0)
+                "seed": args.seed, "data": str(args.data), "validation": str(args.validation)}
+    torch.manual_seed(args.seed)
     network = RadiancePredictor(NetworkConfig(args.levels, args.width))
     optimizer = torch.optim.Adam(network.parameters(), lr=args.learning_rate)
     checkpoint = out / "checkpoint.json"
@@ -209,7 +209,7 @@ def train_command(args: argparse.Namespace) -> None:
     elapsed_before = history[-1]["seconds"] if history else 0.0
     steps_per_epoch = math.ceil(n / args.batch)
     for epoch in range(len(history) + 1, args.epochs + 1):
-        order = torch.randperm(n, generator=torch.Generator().manual_seed(epoch))
+        order = torch.randperm(n, generator=torch.Generator().manual_seed(epoch + 100_000 * args.seed))
         running = 0.0
         for step, start in enumerate(range(0, n, args.batch), start=(epoch - 1) * steps_per_epoch):
             for group in optimizer.param_groups:

@@ -106,6 +106,13 @@ def test_cli_datagen_then_train(tmp_path, capsys):
     uninterrupted = load_file(str(out / "checkpoint.safetensors"))
     continued = load_file(str(resumed / "checkpoint.safetensors"))
     assert all(torch.equal(uninterrupted[k], continued[k]) for k in uninterrupted)
+    # --seed draws other initial weights and batches (the seed-to-seed spread is measured
+    # in docs/rpnn.md); the default is seed 0.
+    reseeded = tmp_path / "seed1"
+    assert main([*train[:3], str(reseeded), *train[4:], "--seed", "1"]) == 0
+    other = load_file(str(reseeded / "checkpoint.safetensors"))
+    assert not torch.equal(uninterrupted["net.head.5.weight"], other["net.head.5.weight"])
+    assert json.loads((reseeded / "checkpoint.json").read_text())["settings"]["seed"] == 1
     # The epoch count shapes the curve, so resuming with another one is refused.
     assert main([*train[:-4], "--epochs", "3", "--batch", "8"]) == 2
     assert "other settings" in capsys.readouterr().err
