@@ -103,6 +103,30 @@ def test_points_outside_the_volume_read_zero():
     assert torch.all(d.densities == 0.0)
 
 
+def _reverse_i(densities):
+    # The stencil is ordered i (the frame's x), then j, then m.
+    return densities.reshape(*densities.shape[:-1], 5, 5, 9).flip(-3).reshape(densities.shape)
+
+
+def test_mirrored_cloud_gives_the_mirrored_descriptor():
+    # Light along +z, views in the y-z plane: the frame's x axis is world -x or +x, so the
+    # cloud mirrored across the plane x = 0 must give the descriptor with i reversed at
+    # points on that plane, at every level (the 16-voxel grid and its mips are symmetric
+    # about x = 0). Catches a wrong frame axis, stencil order or lookup offset.
+    rng = np.random.default_rng(3)
+    values = rng.uniform(0, 1, (16, 16, 16))
+    original = _medium(values, voxel=0.1, extinction=10.0)
+    mirror = _medium(values[::-1].copy(), voxel=0.1, extinction=10.0)
+    points = torch.from_numpy(np.column_stack([np.zeros(6), rng.uniform(-0.4, 0.4, (6, 2))]))
+    angles = rng.uniform(0, 2 * math.pi, 6)
+    views = torch.from_numpy(np.column_stack([np.zeros(6), np.cos(angles), np.sin(angles)]))
+    light = _t([0.0, 0.0, 1.0]).expand(6, 3)
+    config = DescriptorConfig(levels=3)
+    d = compute_descriptor(original, points, views, light, config)
+    m = compute_descriptor(mirror, points, views, light, config)
+    assert (d.densities - m.densities).abs().max() > 0.1  # the mirror image is a different cloud
+    np.testing.assert_allclose(_reverse_i(d.densities).numpy(), m.densities.numpy(), atol=1e-5)
+
 
 def test_cpu_kernel_and_torch_path_agree():
     rng = np.random.default_rng(7)
