@@ -10,10 +10,11 @@ import pytest
 
 from rpnn.bench.chart import BUNDLED, _speedup
 from rpnn.bench.common import cached_reference, converged_rung
-from rpnn.bench.rpnn import reference_noise_flip
+from rpnn.bench.rpnn import flip_noise_free, reference_noise_flip
 from rpnn.bench.flicker import frame_scene, temporal_noise
 from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
 from rpnn.cli import main
+from rpnn.compare import hdr_flip
 from rpnn.render import RenderResult
 from rpnn.render_rpnn import MODELS
 from rpnn.scene.format import load_scene_file
@@ -163,6 +164,29 @@ def test_reference_noise_flip_grows_with_the_noise_and_vanishes_without():
     assert floors[0] > floors[1] > floors[2] > 0
 
 
+def test_flip_noise_free_removes_most_of_the_reference_noise():
+    # A smooth truth, an image with a 3% or 8% banded error, a reference with 10% noise and
+    # an independent path-traced image with 64x the reference's variance (256 vs 16384 spp).
+    n = 64
+    truth = np.ones((n, n, 4), np.float32)
+    truth[..., :3] = 0.2 + 0.8 * np.linspace(0, 1, n)[None, :, None] * np.linspace(0.3, 1, n)[:, None, None]
+    for amplitude in (0.03, 0.08):
+        image = truth.copy()
+        image[..., :3] *= 1 + amplitude * np.sin(np.arange(n) / 3.0)[:, None, None]
+        exact = hdr_flip(image, truth)
+        for seed in range(3):
+            rng = np.random.default_rng(seed)
+            reference, path_traced = truth.copy(), truth.copy()
+            reference[..., :3] *= 1 + 0.1 * rng.standard_normal((n, n, 1))
+            path_traced[..., :3] *= 1 + 0.8 * rng.standard_normal((n, n, 1))
+            measured = hdr_flip(image, reference)
+            estimate = flip_noise_free(image, reference, 16384, path_traced, 256)
+            assert measured > exact + 0.005  # the noisy reference inflates FLIP
+            assert abs(estimate - exact) < 0.7 * (measured - exact)
+    # No reference noise to remove (the independent image equals the reference): unchanged.
+    assert flip_noise_free(image, truth, 16384, truth, 256) == pytest.approx(hdr_flip(image, truth), abs=1e-6)
+
+
 def test_bench_rpnn_end_to_end(tmp_path, capsys):
     out = tmp_path / "rpnn"
     args = ["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
@@ -174,6 +198,7 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     assert summary["default"] == "rpnn-k5-w64" and model["spp"] in (1, 2) and model["lowest_flip_spp"] in (1, 2)
     assert model["mean_lowest_flip"] <= model["mean_flip"] and model["speedup_vs_path_tracer_at_equal_error"] > 0
     assert 0 < summary["clouds"][0]["reference_noise_flip"] < model["mean_lowest_flip"]
+    assert len(model["lowest_flip_noise_free_per_cloud"]) == 1 and model["mean_lowest_flip_noise_free"] >= 0
     noise = summary["clouds"][0]["reference_noise_relmse"]
     assert model["mean_relmse_without_reference_noise"] == pytest.approx(max(model["mean_relmse"] - noise, 0.0))
     # The reference is kept and reused by the next run into the same folder (also one

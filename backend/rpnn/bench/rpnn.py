@@ -13,7 +13,10 @@ Errors are reported over the whole frame and over the cloud's pixels only (where
 reference's alpha exceeds 0.01): the sky around a cloud is error-free for every
 method and dilutes whole-frame means by the cloud's coverage.
 Per cloud it also estimates the FLIP of the reference's own noise (reference_noise_flip):
-the floor under every FLIP measured against that reference.
+the floor under every FLIP measured against that reference; and every image's FLIP
+against the reference with that noise extrapolated away (flip_noise_free, from an
+extra path-traced image with its own seed), which tells how far a converged reference
+would move the measured FLIP.
 Writes bench_rpnn.csv, bench_rpnn.json and one error-vs-time PNG per scene. References
 are kept in OUT (NAME_reference_KEY_Nspp.exr, KEY a hash of the scene and seed) and
 reused by later runs into the same folder, or continued when more samples are asked for.
@@ -48,6 +51,7 @@ RELMSE_TARGET = 0.01
 FLIP_TARGET = 0.05
 BENCH_SEED_OFFSET = 500_000  # beyond every validation shard seed as well
 REFERENCE_SEED = 10_000
+NOISE_SEED = 20_000  # the path-traced image that adds reference-like noise (flip_noise_free)
 
 
 def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float, samples: int) -> dict:
@@ -113,6 +117,28 @@ def reference_noise_flip(signal: np.ndarray, path_traced: np.ndarray, path_trace
     return hdr_flip(noisy, signal)
 
 
+def flip_noise_free(image: np.ndarray, reference: np.ndarray, reference_samples: int,
+                    path_traced: np.ndarray, path_traced_samples: int) -> float:
+    """FLIP of `image` against the reference with the reference's noise extrapolated away.
+
+    Against an image with errors of its own, a noisy reference raises FLIP far less than
+    its own noise FLIP (reference_noise_flip). Blends (1 - c) reference + c path_traced
+    of an independent path-traced image have f = (1 - c)^2 + c^2 R / p = 1, 2, 3 times
+    the reference's noise variance (R, p the two sample counts); FLIP against them is
+    fitted linearly in f and read at f = 0. An estimate: on synthetic images with a
+    known truth it removes most, not all, of the reference noise's share (the residual
+    is 5-60% of that share at 10% reference noise, from the reference's own noise
+    realisation); fits in the noise's standard deviation overshoot badly."""
+    ratio = reference_samples / path_traced_samples
+    factors = (1.0, 2.0, 3.0)
+    flips = []
+    for f in factors:
+        c = (1.0 + math.sqrt(1.0 + (1.0 + ratio) * (f - 1.0))) / (1.0 + ratio) if f > 1.0 else 0.0
+        flips.append(hdr_flip(image, (1.0 - c) * reference + c * path_traced))
+    intercept = np.polyfit(factors, flips, 1)[1]
+    return max(float(intercept), 0.0)
+
+
 def _pt_time_for(error: float, pt_rows: list[dict]) -> float:
     """Time for the path tracer to reach `error`, from relMSE x time ~ constant (the
     mean of its two highest rungs)."""
@@ -153,9 +179,12 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             print(f"{name}: reference {args.reference_samples} spp ({took})", flush=True)
 
             cloud = reference[..., 3] > 0.01
+            independent = render_path_traced(scene, pt_ladder[-1], NOISE_SEED + index, 256).rgba
 
             def errors(image: np.ndarray) -> dict:
                 return dict(relmse=relmse(image, reference), flip=hdr_flip(image, reference),
+                            flip_noise_free=flip_noise_free(image, reference, args.reference_samples,
+                                                            independent, pt_ladder[-1]),
                             relmse_cloud=relmse(image, reference, mask=cloud),
                             flip_cloud=hdr_flip(image, reference, mask=cloud),
                             coverage=float(cloud.mean()))
@@ -181,7 +210,8 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                                      seconds=result.seconds, **errors(result.rgba)))
                     r = rows[-1]
                     print(f"  {label} {spp:4d} spp {result.seconds:6.2f} s relMSE {r['relmse']:.4g} FLIP "
-                          f"{r['flip']:.4f}; cloud only ({r['coverage']:.0%} of the frame): relMSE "
+                          f"{r['flip']:.4f} (noise-free reference: {r['flip_noise_free']:.4f}); cloud only "
+                          f"({r['coverage']:.0%} of the frame): relMSE "
                           f"{r['relmse_cloud']:.4g} FLIP {r['flip_cloud']:.4f}", flush=True)
                 write_png(out / f"{name}_{model_name}.png", to_srgb8(result.rgba[..., :3]))
                 best_rpnn = min(best_rpnn, (rows[-1]["flip"], result.rgba), key=lambda b: b[0])
@@ -198,12 +228,13 @@ def bench_rpnn(args: argparse.Namespace) -> None:
         writer.writerows(rows)
     summary = {"relmse_target": RELMSE_TARGET, "flip_target": FLIP_TARGET, "clouds": clouds, "models": []}
     for model_name in names:
-        finals, speedups, denoised, best_flips = [], [], [], []
+        finals, speedups, denoised, best_flips, best_noise_free = [], [], [], [], []
         for index in range(args.clouds):
             name = f"validation_{index}"
             ladder_rows = [r for r in rows if r["scene"] == name and r["model"] == model_name]
             final = converged_rung(ladder_rows, "relmse")
             best_flips.append(min(ladder_rows, key=lambda r: r["flip"]))
+            best_noise_free.append(min(r["flip_noise_free"] for r in ladder_rows))
             pt_rows = [r for r in rows if r["scene"] == name and r["label"] == "path tracer"]
             finals.append(final)
             speedups.append(_pt_time_for(final["relmse"], pt_rows) / final["seconds"])
@@ -215,6 +246,9 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                  # FLIP keeps falling after relMSE has converged (it sees the remaining noise).
                  "mean_lowest_flip": float(np.mean([f["flip"] for f in best_flips])),
                  "lowest_flip_spp": best_flips[0]["spp"],
+                 "lowest_flip_per_cloud": [f["flip"] for f in best_flips],
+                 "lowest_flip_noise_free_per_cloud": best_noise_free,
+                 "mean_lowest_flip_noise_free": float(np.mean(best_noise_free)),
                  "mean_relmse_cloud": float(np.mean([f["relmse_cloud"] for f in finals])),
                  "mean_flip_cloud": float(np.mean([f["flip_cloud"] for f in finals])),
                  "mean_coverage": float(np.mean([f["coverage"] for f in finals])),
@@ -230,12 +264,12 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                                  else "no model meets the targets: the most accurate one")
     (out / "bench_rpnn.json").write_text(json.dumps(summary, indent=2) + "\n")
     print("\nmodel      weights  spp  relMSE (- ref. noise)  FLIP    cloud: relMSE  FLIP    seconds  speed-up vs PT"
-          "  lowest FLIP (spp)")
+          "  lowest FLIP (spp)  noise-free ref.")
     for m in summary["models"]:
         print(f"{m['model']:<10} {m['weights']:>7}  {m['spp']:>3}  {m['mean_relmse']:.4g} "
               f"({m['mean_relmse_without_reference_noise']:.2g})  {m['mean_flip']:.4f}  {m['mean_relmse_cloud']:.4g}  "
               f"{m['mean_flip_cloud']:.4f}  {m['mean_seconds']:7.2f}  {m['speedup_vs_path_tracer_at_equal_error']:.1f}x"
-              f"  {m['mean_lowest_flip']:.4f} ({m['lowest_flip_spp']})")
+              f"  {m['mean_lowest_flip']:.4f} ({m['lowest_flip_spp']})  {m['mean_lowest_flip_noise_free']:.4f}")
     floors = ", ".join(f"{c['scene']} {c['reference_noise_flip']:.4f}" for c in clouds)
     print(f"FLIP of the references' own noise (estimate): {floors}")
     print(f"default: {summary['default']} ({summary['default_reason']}); the renderer's default width is "
