@@ -139,7 +139,9 @@ def write_config(folder: Path, config: DatagenConfig) -> None:
     path = Path(folder) / "datagen.json"
     data = asdict(config)
     if path.exists():
-        existing = json.loads(path.read_text())
+        # A setting missing from the file did not exist when the data was made, and new
+        # settings default to the old behaviour (relative_ci: None, a fixed path count).
+        existing = {**json.loads(json.dumps(asdict(DatagenConfig()))), **json.loads(path.read_text())}
         if existing != json.loads(json.dumps(data)):
             raise ValueError(f"'{folder}' holds data made with other settings ({path}); use a new folder")
         return

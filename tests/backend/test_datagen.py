@@ -72,6 +72,14 @@ def test_generation_is_resumable_and_refuses_mixed_settings(tmp_path):
     with pytest.raises(ValueError, match="other settings"):
         generate(tmp_path, "train", 3, DatagenConfig(points_per_shard=8, paths_per_point=32, resolution=24,
                                                      levels=3))
+    # A folder from before a setting existed (the shipped data has no relative_ci) resumes
+    # with that setting at its default, and is refused with it set.
+    config_file = tmp_path / "datagen.json"
+    config_file.write_text(json.dumps({k: v for k, v in json.loads(config_file.read_text()).items()
+                                       if k != "relative_ci"}))
+    assert generate(tmp_path, "train", 4, TINY) == 1
+    with pytest.raises(ValueError, match="other settings"):
+        generate(tmp_path, "train", 4, dataclasses.replace(TINY, relative_ci=0.5))
 
 
 def test_confidence_target_spends_more_paths_where_needed(tmp_path):
