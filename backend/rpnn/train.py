@@ -190,7 +190,7 @@ def train_command(args: argparse.Namespace) -> None:
     history: list[dict] = []
     if checkpoint.exists():
         saved = json.loads(checkpoint.read_text())
-        if saved["settings"] != settings:
+        if {"seed": 0, **saved["settings"]} != settings:  # checkpoints from before --seed used seed 0
             raise RpnnError(f"'{out}' holds a checkpoint trained with other settings: {saved['settings']}",
                             "resume with the same settings, or train into a new folder")
         tensors = load_file(str(out / "checkpoint.safetensors"))

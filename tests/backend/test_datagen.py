@@ -121,6 +121,11 @@ def test_cli_datagen_then_train(tmp_path, capsys):
     other = load_file(str(reseeded / "checkpoint.safetensors"))
     assert not torch.equal(uninterrupted["net.head.5.weight"], other["net.head.5.weight"])
     assert json.loads((reseeded / "checkpoint.json").read_text())["settings"]["seed"] == 1
+    # A checkpoint from before --seed (no "seed" in its settings) resumes as seed 0.
+    checkpoint = json.loads((resumed / "checkpoint.json").read_text())
+    del checkpoint["settings"]["seed"]
+    (resumed / "checkpoint.json").write_text(json.dumps(checkpoint))
+    assert main(train) == 0
     # The epoch count shapes the curve, so resuming with another one is refused.
     assert main([*train[:-4], "--epochs", "3", "--batch", "8"]) == 2
     assert "other settings" in capsys.readouterr().err
