@@ -127,7 +127,7 @@ def flip_noise_free(image: np.ndarray, reference: np.ndarray, reference_samples:
     the reference's noise variance (R, p the two sample counts); FLIP against them is
     fitted linearly in f and read at f = 0. An estimate: on synthetic images with a
     known truth it removes most, not all, of the reference noise's share (the residual
-    is 5-60% of that share at 10% reference noise, from the reference's own noise
+    is 4-55% of that share at 10% reference noise, from the reference's own noise
     realisation); fits in the noise's standard deviation overshoot badly."""
     ratio = reference_samples / path_traced_samples
     factors = (1.0, 2.0, 3.0)
