@@ -10,7 +10,7 @@ import pytest
 
 from rpnn.bench.chart import BUNDLED, _speedup
 from rpnn.bench.common import cached_reference, converged_rung
-from rpnn.bench.rpnn import flip_noise_free, reference_noise_flip
+from rpnn.bench.rpnn import flip_noise_free, halo_brightness, reference_noise_flip
 from rpnn.bench.flicker import frame_scene, temporal_noise
 from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
 from rpnn.cli import main
@@ -187,6 +187,19 @@ def test_flip_noise_free_removes_most_of_the_reference_noise():
     assert flip_noise_free(image, truth, 16384, truth, 256) == pytest.approx(hdr_flip(image, truth), abs=1e-6)
 
 
+def test_halo_brightness_sees_only_the_thin_halo():
+    reference = np.zeros((8, 8, 4), np.float32)
+    reference[:4, :, :3], reference[:4, :, 3] = 1.0, 1.0  # the cloud
+    reference[4:6, :, :3], reference[4:6, :, 3] = 0.02, 0.005  # its halo; rows 6-7 empty
+    image = reference.copy()
+    image[:4, :, :3] = 3.0  # the cloud wrong does not count
+    image[4:6, :, :3] *= 1.5
+    assert halo_brightness(image, reference) == pytest.approx(1.5)
+    image[6:, :, :3] = 0.01  # light where the reference has none counts too
+    assert halo_brightness(image, reference) == pytest.approx(1.5 + 0.01 * 16 / (0.02 * 16))
+    assert np.isnan(halo_brightness(image, np.zeros_like(reference)))
+
+
 def test_bench_rpnn_end_to_end(tmp_path, capsys):
     out = tmp_path / "rpnn"
     args = ["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
@@ -199,6 +212,7 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     assert model["mean_lowest_flip"] <= model["mean_flip"] and model["speedup_vs_path_tracer_at_equal_error"] > 0
     assert 0 < summary["clouds"][0]["reference_noise_flip"] < model["mean_lowest_flip"]
     assert len(model["lowest_flip_noise_free_per_cloud"]) == 1 and model["mean_lowest_flip_noise_free"] >= 0
+    assert len(model["halo_brightness_per_cloud"]) == 1
     noise = summary["clouds"][0]["reference_noise_relmse"]
     assert model["mean_relmse_without_reference_noise"] == pytest.approx(max(model["mean_relmse"] - noise, 0.0))
     # The reference is kept and reused by the next run into the same folder (also one

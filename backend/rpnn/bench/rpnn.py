@@ -17,6 +17,9 @@ the floor under every FLIP measured against that reference; and every image's FL
 against the reference with that noise extrapolated away (flip_noise_free, from an
 extra path-traced image with its own seed), which tells how far a converged reference
 would move the measured FLIP.
+halo_brightness is the image's brightness over the reference's in the thin halo
+around the cloud (reference alpha below 0.01, half the frame): a biased network shows
+there first, since few training points come from such thin regions.
 Writes bench_rpnn.csv, bench_rpnn.json and one error-vs-time PNG per scene. References
 are kept in OUT (NAME_reference_KEY_Nspp.exr, KEY a hash of the scene and seed) and
 reused by later runs into the same folder, or continued when more samples are asked for.
@@ -139,6 +142,18 @@ def flip_noise_free(image: np.ndarray, reference: np.ndarray, reference_samples:
     return max(float(intercept), 0.0)
 
 
+HALO_ALPHA = 0.01
+
+
+def halo_brightness(image: np.ndarray, reference: np.ndarray) -> float:
+    """Summed luminance of `image` over the reference's where the reference's alpha is
+    below HALO_ALPHA (the thin halo; pixels the cloud misses add zero to both); 1 for
+    an unbiased image up to noise, nan when the reference has no light there."""
+    halo = reference[..., 3] < HALO_ALPHA
+    expected = float(reference[..., :3][halo].sum())
+    return float(image[..., :3][halo].sum()) / expected if expected > 0 else math.nan
+
+
 def _pt_time_for(error: float, pt_rows: list[dict]) -> float:
     """Time for the path tracer to reach `error`, from relMSE x time ~ constant (the
     mean of its two highest rungs)."""
@@ -185,6 +200,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                 return dict(relmse=relmse(image, reference), flip=hdr_flip(image, reference),
                             flip_noise_free=flip_noise_free(image, reference, args.reference_samples,
                                                             independent, pt_ladder[-1]),
+                            halo_brightness=halo_brightness(image, reference),
                             relmse_cloud=relmse(image, reference, mask=cloud),
                             flip_cloud=hdr_flip(image, reference, mask=cloud),
                             coverage=float(cloud.mean()))
@@ -210,7 +226,8 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                                      seconds=result.seconds, **errors(result.rgba)))
                     r = rows[-1]
                     print(f"  {label} {spp:4d} spp {result.seconds:6.2f} s relMSE {r['relmse']:.4g} FLIP "
-                          f"{r['flip']:.4f} (noise-free reference: {r['flip_noise_free']:.4f}); cloud only "
+                          f"{r['flip']:.4f} (noise-free reference: {r['flip_noise_free']:.4f}), halo brightness "
+                          f"{r['halo_brightness']:.3f}; cloud only "
                           f"({r['coverage']:.0%} of the frame): relMSE "
                           f"{r['relmse_cloud']:.4g} FLIP {r['flip_cloud']:.4f}", flush=True)
                 write_png(out / f"{name}_{model_name}.png", to_srgb8(result.rgba[..., :3]))
@@ -249,6 +266,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                  "lowest_flip_per_cloud": [f["flip"] for f in best_flips],
                  "lowest_flip_noise_free_per_cloud": best_noise_free,
                  "mean_lowest_flip_noise_free": float(np.mean(best_noise_free)),
+                 "halo_brightness_per_cloud": [f["halo_brightness"] for f in finals],
                  "mean_relmse_cloud": float(np.mean([f["relmse_cloud"] for f in finals])),
                  "mean_flip_cloud": float(np.mean([f["flip_cloud"] for f in finals])),
                  "mean_coverage": float(np.mean([f["coverage"] for f in finals])),
