@@ -31,13 +31,6 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
-def _fraction(text: str) -> float:
-    value = float(text)
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {value}")
-    return value
-
-
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rpnn", description="RPNN cloud rendering backend.")
     parser.add_argument("--version", action="version", version=f"rpnn {__version__}")
@@ -82,10 +75,6 @@ def _parser() -> argparse.ArgumentParser:
                          help="paths per L_i target (the cap with --relative-ci)")
     datagen.add_argument("--relative-ci", type=float,
                          help="target relative 95%% half-width per point, e.g. 0.02 (default: fixed path count)")
-    datagen.add_argument("--conditioned-fraction", type=_fraction, default=0.5,
-                         help="fraction of points drawn with every colliding ray counting equally, not in "
-                              "proportion to its opacity: the thin halo around a cloud (default 0.5; 0 = the "
-                              "paper's free-flight points only)")
     datagen.add_argument("--resolution", type=_positive_int, default=64, help="training cloud grid size")
     datagen.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
 

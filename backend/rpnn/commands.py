@@ -97,8 +97,7 @@ def datagen_command(args: argparse.Namespace) -> None:
 
     set_threads(args.threads)
     config = DatagenConfig(points_per_shard=args.points_per_shard, paths_per_point=args.paths_per_point,
-                           resolution=args.resolution, relative_ci=args.relative_ci,
-                           conditioned_fraction=args.conditioned_fraction)
+                           resolution=args.resolution, relative_ci=args.relative_ci)
     try:
         with progress_reporter("bar", f"datagen {args.split}", args.shards, "shard") as progress:
             written = generate(args.out, args.split, args.shards, config, progress)

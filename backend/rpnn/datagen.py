@@ -8,15 +8,6 @@ uniformly random light direction, and L_i(x, ray direction) for a unit-irradianc
 delta sun without sky, estimated by the path tracer's own L_i estimator with a fixed
 number of paths, or to a relative 95% confidence target capped at that number.
 
-Free-flight points come from a ray in proportion to its opacity, so the thin halo
-around a cloud (rays of opacity below 1%, half the pixels of a framed cloud) gets
-almost none (0.25% of points have a density below 1% of the maximum), and the network
-overestimated L_i there by ~1.5x (docs/rpnn.md). `conditioned_fraction` of the points
-are therefore drawn with every colliding ray counting equally, as every pixel counts
-in an image: the collision conditioned on the ray colliding (delta tracking repeated
-until it does, at most CONDITIONED_TRIES times, so rays of opacity below ~1/1000 are
-still missed). The target is unaffected: L_i is a function of the point and directions.
-
 Shards are safetensors files written atomically; generation is resumable (existing
 shards are skipped) and deterministic per (split seed, shard index). Training and
 validation use disjoint cloud seeds.
@@ -35,8 +26,6 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from numba import njit
-
 from .atomic import atomic_path
 from .descriptor import DescriptorConfig, compute_descriptor
 from .lights import Sun, pack_suns
@@ -50,7 +39,6 @@ from .volume.procedural import cumulus, random_cloud_shape
 
 SPLIT_SEEDS = {"train": 0, "validation": 1_000_003}
 MAX_CLOUD_DRAWS = 10
-CONDITIONED_TRIES = 1024
 
 
 @dataclass(frozen=True)
@@ -58,7 +46,6 @@ class DatagenConfig:
     points_per_shard: int = 256
     paths_per_point: int = 512  # fixed count (or the cap with relative_ci); shards record the 95% half-width
     relative_ci: float | None = None  # target relative 95% half-width per point (two-stage, unbiased)
-    conditioned_fraction: float = 0.5  # points whose ray counts regardless of its opacity (module docstring)
     resolution: int = 64
     cloud_size_mfp: tuple[float, float] = (10.0, 200.0)  # cloud extent in mean free paths
     albedo: float = 0.99
@@ -83,23 +70,11 @@ def _cloud(config: DatagenConfig, rng: np.random.Generator) -> Medium:
                   size_mfp / extent, np.full(3, config.albedo), henyey_greenstein(config.phase_g))
 
 
-@njit(cache=True)
-def _collision_given_hit(values, majorants, rows, ox, oy, oz, dx, dy, dz, state, tries):
-    """The first real collision along the ray conditioned on the ray colliding: delta
-    tracking repeated until it collides (rejection), at most `tries` times."""
-    for _ in range(tries):
-        t, hit, state = sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, math.inf, state)
-        if hit >= 0:
-            return t, hit, state
-    return math.inf, -1, state
-
-
 def _sample_points(scene: RenderScene, count: int, rng: np.random.Generator, seed: int,
-                   attempts: Iterator[int], conditioned: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
-    """Points along random rays entering the cloud's bounding sphere: free-flight points,
-    then `conditioned` collisions conditioned on their ray colliding; or None when fewer
-    than one ray in 200 hits the cloud. `attempts` numbers the rays' random streams,
-    shared across the clouds drawn for one shard."""
+                   attempts: Iterator[int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """Free-flight points along random rays entering the cloud's bounding sphere, or None
+    when fewer than one ray in 200 hits the cloud. `attempts` numbers the rays' random
+    streams, shared across the clouds drawn for one shard."""
     values, majorants, rows, _, _ = scene.kernel_arguments()
     lo, hi = scene.media[0].world_bounds()
     center = 0.5 * (lo + hi)
@@ -112,11 +87,8 @@ def _sample_points(scene: RenderScene, count: int, rng: np.random.Generator, see
         r = radius * math.sqrt(rng.uniform())
         phi = rng.uniform(0, 2 * math.pi)
         origin = center - 1.01 * radius * d + r * (math.cos(phi) * u + math.sin(phi) * v)
-        state = np.uint64(seed_state(seed, 7, attempt))
-        if len(points) < count - conditioned:
-            t, hit, _ = sample_collision(values, majorants, rows, *origin, *d, math.inf, state)
-        else:
-            t, hit, _ = _collision_given_hit(values, majorants, rows, *origin, *d, state, CONDITIONED_TRIES)
+        t, hit, _ = sample_collision(values, majorants, rows, *origin, *d, math.inf,
+                                     np.uint64(seed_state(seed, 7, attempt)))
         if hit >= 0:
             points.append(origin + t * d)
             directions.append(d)
@@ -140,8 +112,7 @@ def generate_shard(config: DatagenConfig, split: str, index: int) -> dict[str, t
     for _ in range(MAX_CLOUD_DRAWS):
         medium = _cloud(config, rng)
         scene = RenderScene([medium], np.zeros((0, 7)), np.zeros(3), camera=None)
-        sampled = _sample_points(scene, config.points_per_shard, rng, seed, attempts,
-                                 round(config.conditioned_fraction * config.points_per_shard))
+        sampled = _sample_points(scene, config.points_per_shard, rng, seed, attempts)
         if sampled is not None:
             break
     else:
@@ -164,18 +135,13 @@ def generate_shard(config: DatagenConfig, split: str, index: int) -> dict[str, t
     }
 
 
-# Settings added after data had been made, at the values that reproduce that data (the
-# shipped 2026-12 data has neither): a fixed path count, free-flight points only.
-SETTINGS_BEFORE_THEY_EXISTED = {"relative_ci": None, "conditioned_fraction": 0.0}
-
-
 def write_config(folder: Path, config: DatagenConfig) -> None:
     path = Path(folder) / "datagen.json"
     data = asdict(config)
     if path.exists():
-        # A setting missing from the file did not exist when the data was made: compare
-        # it at the value that reproduces the data made before it.
-        existing = {**SETTINGS_BEFORE_THEY_EXISTED, **json.loads(path.read_text())}
+        # A setting missing from the file did not exist when the data was made, and new
+        # settings default to the old behaviour (relative_ci: None, a fixed path count).
+        existing = {**json.loads(json.dumps(asdict(DatagenConfig()))), **json.loads(path.read_text())}
         if existing != json.loads(json.dumps(data)):
             raise ValueError(f"'{folder}' holds data made with other settings ({path}); use a new folder")
         return

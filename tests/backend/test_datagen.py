@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-import math
 import os
 import subprocess
 import sys
@@ -15,7 +14,6 @@ from safetensors.torch import load_file
 
 from rpnn import datagen
 from rpnn.cli import main
-from rpnn.descriptor import stencil_offsets
 from rpnn.datagen import DatagenConfig, generate, generate_shard, load_shards, shard_path
 from rpnn.model_io import load_model
 from rpnn.train import learning_rate
@@ -82,59 +80,6 @@ def test_generation_is_resumable_and_refuses_mixed_settings(tmp_path):
     assert generate(tmp_path, "train", 4, TINY) == 1
     with pytest.raises(ValueError, match="other settings"):
         generate(tmp_path, "train", 4, dataclasses.replace(TINY, relative_ci=0.5))
-    # The shipped data also predates conditioned_fraction: it was made with free-flight points only.
-    config_file.write_text(json.dumps({k: v for k, v in json.loads(config_file.read_text()).items()
-                                       if k != "conditioned_fraction"}))
-    with pytest.raises(ValueError, match="other settings"):
-        generate(tmp_path, "train", 4, TINY)
-    assert generate(tmp_path, "train", 5, dataclasses.replace(TINY, conditioned_fraction=0.0)) == 1
-
-
-def test_conditioned_points_extend_the_free_flight_points_of_the_same_rays():
-    free = generate_shard(dataclasses.replace(TINY, conditioned_fraction=0.0), "train", 4)
-    mixed = generate_shard(dataclasses.replace(TINY, conditioned_fraction=0.5), "train", 4)
-    half = TINY.points_per_shard // 2
-    centre = int((stencil_offsets() == 0).all(dim=1).nonzero())  # the point itself, whatever the light
-    assert torch.equal(free["densities"][:half, 0, centre], mixed["densities"][:half, 0, centre])
-    assert not torch.equal(free["densities"][half:, 0, centre], mixed["densities"][half:, 0, centre])
-    assert (mixed["densities"].float().amax(dim=(1, 2)) > 0).all()
-
-
-def test_collision_given_hit_follows_the_conditional_free_flight_distribution(tmp_path):
-    """On a thin ramp (optical depth 0.1, density rising along the ray) the collision,
-    given that the ray collides, has density sigma(t) T(t) / (1 - T(L)): its mean is
-    pulled toward the dense end, which a uniform or first-try-only sampler misses."""
-    from rpnn.scene.build import build_render_scene
-    from rpnn.scene.format import load_scene_file
-    from rpnn.rng import seed_state
-    from rpnn.volume.grid import trilinear
-    from scenes import box_matrix, scene_dict, write_grid, write_scene
-
-    n = 16
-    values = np.broadcast_to(np.linspace(0.0, 1.0, n, dtype=np.float32)[None, :, None], (n, n, n)).copy()
-    vdb = write_grid(tmp_path, values)
-    scene = build_render_scene(load_scene_file(write_scene(tmp_path, scene_dict(str(vdb), box_matrix(2.0, n),
-                                                                                density=0.1))))
-    kernel = scene.kernel_arguments()[:3]
-    origin, direction = np.array([0.1, -3.0, 0.2]), np.array([0.0, 1.0, 0.0])
-    samples = 20000
-    t = np.empty(samples)
-    for i in range(samples):
-        t[i], hit, _ = datagen._collision_given_hit(*kernel, *origin, *direction, np.uint64(seed_state(3, 0, i)),
-                                                    datagen.CONDITIONED_TRIES)
-        assert hit == 0
-    medium = scene.media[0]
-    steps = 4000
-    length = 4.0
-    s = (np.arange(steps) + 0.5) * (length / steps)
-    world_to_array = np.linalg.inv(medium.array_to_world)
-    q = (origin + s[:, None] * direction) @ world_to_array[:3, :3].T + world_to_array[:3, 3]
-    sigma = medium.extinction * trilinear(medium.values.double(), torch.from_numpy(q)).numpy()
-    pdf = sigma * np.exp(-np.cumsum(sigma) * (length / steps))
-    expected = float((s * pdf).sum() / pdf.sum())
-    uniform_over_the_cloud = float(s[sigma > 0].mean())
-    assert abs(t.mean() - expected) < 4 * t.std() / math.sqrt(samples)
-    assert abs(uniform_over_the_cloud - expected) > 8 * t.std() / math.sqrt(samples)  # the test can tell
 
 
 def test_confidence_target_spends_more_paths_where_needed(tmp_path):
