@@ -94,7 +94,11 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--epochs", type=_positive_int, default=20)
     train.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the batch order")
     train.add_argument("--minutes", type=float, help="stop after this much training time (resumable)")
-    train.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
+    # The shipped networks are too small for torch's threads to pay: on the 2-core
+    # development machine 2 epochs of k6-w64 took 0.2 min on 1 thread, 0.5 min on 2.
+    train.add_argument("--threads", type=_positive_int, default=1,
+                       help="CPU threads (default 1: faster than more for the shipped network sizes; "
+                            "run several trainings at once instead, as samples/models/train.sh does)")
 
     calibrate = sub.add_parser("calibrate", help="fit a model's out-of-distribution detector on its training data",
                                description="Fit the training-descriptor distribution that lets the RPNN renderer "
