@@ -55,6 +55,7 @@ FLIP_TARGET = 0.05
 BENCH_SEED_OFFSET = 500_000  # beyond every validation shard seed as well
 REFERENCE_SEED = 10_000
 NOISE_SEED = 20_000  # the path-traced image that adds reference-like noise (flip_noise_free)
+CLOUD_ALPHA = 0.01  # reference alpha above it: the cloud's pixels; below it: its thin halo
 
 
 def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float, samples: int) -> dict:
@@ -142,14 +143,11 @@ def flip_noise_free(image: np.ndarray, reference: np.ndarray, reference_samples:
     return max(float(intercept), 0.0)
 
 
-HALO_ALPHA = 0.01
-
-
 def halo_brightness(image: np.ndarray, reference: np.ndarray) -> float:
     """Summed luminance of `image` over the reference's where the reference's alpha is
-    below HALO_ALPHA (the thin halo; pixels the cloud misses add zero to both); 1 for
+    below CLOUD_ALPHA (the thin halo; pixels the cloud misses add zero to both); 1 for
     an unbiased image up to noise, nan when the reference has no light there."""
-    halo = reference[..., 3] < HALO_ALPHA
+    halo = reference[..., 3] < CLOUD_ALPHA
     expected = float(reference[..., :3][halo].sum())
     return float(image[..., :3][halo].sum()) / expected if expected > 0 else math.nan
 
@@ -193,7 +191,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             took = f"{seconds:.0f} s of rendering" if seconds is not None else "render time not kept"
             print(f"{name}: reference {args.reference_samples} spp ({took})", flush=True)
 
-            cloud = reference[..., 3] > 0.01
+            cloud = reference[..., 3] > CLOUD_ALPHA
             independent = render_path_traced(scene, pt_ladder[-1], NOISE_SEED + index, 256).rgba
 
             def errors(image: np.ndarray) -> dict:
