@@ -10,7 +10,7 @@ from rpnn.render import render_path_traced
 from rpnn.rng import seed_state
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
-from rpnn.tracing.integrator import sample_collision, total_transmittance
+from rpnn.tracing.integrator import sample_collision, scatter_onward, total_transmittance
 from rpnn.volume.grid import trilinear
 from scenes import box_matrix, orthographic_camera_down, scene_dict, write_grid, write_scene
 
@@ -127,3 +127,41 @@ def test_single_scattering_matches_numerical_integral(tmp_path, g):
     # Per-sample spread bounded by the largest single-sample contribution (albedo p E).
     assert image[0, 0, 0] == pytest.approx(total, rel=0.03)
     assert total > 0.01
+
+
+@pytest.mark.parametrize("g", [0.0, 0.6])
+def test_scatter_onward_is_a_random_walk_with_exponential_steps(tmp_path, g):
+    # Deep inside a homogeneous box (400 mean free paths across) every bounce collides
+    # after an Exp(sigma) step in a direction drawn from the phase function around the
+    # previous one, so over two bounces from direction d0:
+    #   E[(x2 - x0) . d0] = (g + g^2) / sigma   (the mean cosine composes: E[d2 . d0] = g^2)
+    #   E[|x2 - x0|^2] = (4 + 2 g) / sigma^2    (E l^2 = 2 / sigma^2, E l1 l2 = 1 / sigma^2, E d1 . d2 = g)
+    sigma = 200.0
+    albedo = 0.9
+    scene = _scene(tmp_path, np.ones((16, 16, 16), np.float32), density=sigma, albedo=(albedo,) * 3,
+                   phase={"type": "henyey_greenstein", "g": g})
+    values, majorants, rows, _, _ = scene.kernel_arguments()
+    n = 40000
+    d0 = np.array([1.0, 2.0, 2.0]) / 3.0  # off the axes: the phase must be sampled around d0
+    points = np.zeros((n, 3))
+    directions = np.tile(d0, (n, 1))
+    phases = np.tile(scene.media[0].phase, (n, 1))
+    for bounces in (1, 2):
+        hit = np.zeros(n, dtype=np.bool_)
+        position, direction, throughput = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+        scatter_onward(values, majorants, rows, points, directions, phases, bounces, 3, 0, hit, position,
+                       direction, throughput)
+        assert hit.all()
+        np.testing.assert_allclose(throughput, albedo ** bounces, rtol=1e-6)
+        np.testing.assert_allclose(np.linalg.norm(direction, axis=1), 1.0, rtol=1e-9)
+        step = position @ d0
+        if bounces == 1:  # one step: along the returned direction, E l = 1 / sigma, E[d1 . d0] = g
+            lengths = np.linalg.norm(position, axis=1)
+            np.testing.assert_allclose(position, lengths[:, None] * direction, atol=1e-9)
+            assert lengths.mean() == pytest.approx(1.0 / sigma, rel=0.03)
+            expected_along, expected_square = g / sigma, 2.0 / sigma ** 2
+        else:
+            expected_along, expected_square = (g + g * g) / sigma, (4.0 + 2.0 * g) / sigma ** 2
+        square = (position ** 2).sum(axis=1)
+        assert abs(step.mean() - expected_along) < 4 * step.std() / math.sqrt(n)
+        assert abs(square.mean() - expected_square) < 4 * square.std() / math.sqrt(n)

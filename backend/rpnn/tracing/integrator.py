@@ -12,7 +12,7 @@ Estimator (unbiased up to the max-bounce cutoff, which Cycles shares):
 - scatter vertices 0..max_bounces are shaded (direct sun and sky), a collision
   beyond that ends the path: max_bounces = 0 is single scattering, as in Cycles.
 
-`inscattered_radiance` is the estimator the RPNN learns: L_i(x, w), the radiance
+`inscattered_samples` is the estimator the RPNN learns: L_i(x, w), the radiance
 scattered at x toward -w (w = direction of the ray that reached x) with the
 uncollided sunlight at x removed: the path after x, without next-event estimation
 at x itself. The full estimate at a collision is albedo * (direct sun + L_i).
@@ -30,9 +30,11 @@ from ..phase import PHASE_PARAMS
 from ..volume.grid import ALBEDO_START, PHASE_START
 from .medium import sample_free_flight, transmittance
 
-# Random streams: separate seeds for image pixels and for L_i query points.
+# Random streams: separate seeds for image pixels, for L_i query points and for the
+# RPNN renderer's explicit bounces.
 STREAM_PIXELS = 0
 STREAM_INSCATTER = 1
+STREAM_BOUNCES = 2
 
 
 @njit(cache=True)
@@ -203,3 +205,52 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit
             direction[py, px, 0] = dx
             direction[py, px, 1] = dy
             direction[py, px, 2] = dz
+
+
+@njit(cache=True, parallel=True)
+def scatter_onward(values, majorants, rows, points, directions, phases, bounces, seed, sample,
+                   hit, position, direction, throughput):
+    """From points[i] (reached travelling along directions[i], phase row phases[i]),
+    `bounces` phase-sampled, delta-tracked scatterings: hit[i] says whether all of
+    them collided; position, direction are the last collision and the ray that reached
+    it; throughput the product of the albedos at the new vertices. Sample index
+    `sample` of point i has its own random stream, so calls per image sample are
+    independent. The RPNN renderer queries the network there instead of at points[i]."""
+    for i in prange(points.shape[0]):
+        state = seed_state(seed, STREAM_BOUNCES * 0x100000000 + i, sample)
+        x = points[i, 0]
+        y = points[i, 1]
+        z = points[i, 2]
+        dx = directions[i, 0]
+        dy = directions[i, 1]
+        dz = directions[i, 2]
+        phase = phases[i]
+        tr_r = 1.0
+        tr_g = 1.0
+        tr_b = 1.0
+        collided = True
+        for _ in range(bounces):
+            dx, dy, dz, state = phase_sample_direction(phase, dx, dy, dz, state)
+            t, m, state = sample_collision(values, majorants, rows, x, y, z, dx, dy, dz, math.inf, state)
+            if m < 0:
+                collided = False
+                break
+            x += t * dx
+            y += t * dy
+            z += t * dz
+            row = rows[m]
+            tr_r *= row[ALBEDO_START]
+            tr_g *= row[ALBEDO_START + 1]
+            tr_b *= row[ALBEDO_START + 2]
+            phase = row[PHASE_START:PHASE_START + PHASE_PARAMS]
+        hit[i] = collided
+        if collided:
+            position[i, 0] = x
+            position[i, 1] = y
+            position[i, 2] = z
+            direction[i, 0] = dx
+            direction[i, 1] = dy
+            direction[i, 2] = dz
+            throughput[i, 0] = tr_r
+            throughput[i, 1] = tr_g
+            throughput[i, 2] = tr_b
