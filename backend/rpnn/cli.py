@@ -49,6 +49,10 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--direct-samples", type=_positive_int, default=8,
                         help="RPNN: single-scattering samples per network sample (cheap; they carry the direct "
                              "sun's noise)")
+    render.add_argument("--explicit-bounces", type=_non_negative_int, default=0,
+                        help="RPNN: scatterings path-traced before the network takes over (0: the paper's estimator, "
+                             "smoothest at low sample counts; 1: the network queried one bounce later, less biased, "
+                             "noisier; see docs/rpnn.md)")
     render.add_argument("--samples", type=_positive_int, help="override samples per pixel")
     render.add_argument("--seed", type=int, help="override the random seed")
     render.add_argument("--max-bounces", type=int, help="override the maximum number of scattering bounces")
@@ -132,6 +136,8 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--ladder", default="1,2,4,8", help="RPNN samples per pixel")
     rp.add_argument("--pt-ladder", default="16,64,256", help="path tracer samples per pixel")
     rp.add_argument("--reference-samples", type=_positive_int, default=2048)
+    rp.add_argument("--explicit-bounces", type=_non_negative_int, default=0,
+                    help="the RPNN renderer's explicit bounces (as in rpnn render)")
     rp.add_argument("--threads", type=_positive_int)
     rp.add_argument("--out", type=Path, default=Path("bench-out/rpnn"))
     chart = bench_sub.add_parser("chart", help="error vs time of every method on the benchmark scenes",

@@ -50,7 +50,7 @@ def render_command(args: argparse.Namespace) -> None:
             print(f"rpnn: warning: {warning}", file=sys.stderr, flush=True)
         with progress_reporter(args.progress, "RPNN", samples, "spp") as progress:
             result = render_rpnn(scene, model, samples, seed, progress, fallback_paths=args.fallback_paths,
-                                 direct_samples=args.direct_samples)
+                                 direct_samples=args.direct_samples, explicit_bounces=args.explicit_bounces)
         if model.distribution is None:
             print(f"rpnn: warning: {model_path.name} has no descriptor distribution, so no sample can fall back "
                   "to path tracing; add one with `rpnn calibrate`", file=sys.stderr, flush=True)

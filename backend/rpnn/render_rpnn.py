@@ -17,6 +17,16 @@ they are estimated with different sample counts:
 With direct_samples = 1 both terms use the same collisions (the same random
 streams), exactly the paper's estimator.
 
+Explicit bounces (`explicit_bounces` = n > 0): the network is queried n
+phase-sampled, delta-tracked scatterings further along the path (at x_{n+1}, seen
+along the ray that reached it, weighted by the albedos on the way), and the
+path-traced term covers scattering orders 1..n+1 (max_bounces = n). This estimates
+the same image: it only moves the orders the network predicts later along the path,
+where its error is averaged over many query points instead of repeated at each
+camera-ray collision. The network's bias at thin, rarely trained points (the halo
+around a cloud) and at edges then mostly cancels, at the price of the bounce's
+noise (measured in docs/rpnn.md, "Explicit bounces"); n = 0 is the paper's.
+
 What a model supports is in its description (`domain`): albedo range, the HG g it
 was trained for, the optical cloud sizes seen in training. Outside that range the
 renderer refuses (phase, albedo) or warns (cloud size, backlit suns); sky light is
@@ -44,11 +54,12 @@ import torch
 from .descriptor import compute_descriptor
 from .errors import RpnnError
 from .model_io import ModelFile, load_model
+from .ood import DescriptorDistribution
 from .render import Progress, RenderResult
 from .scene.build import RenderScene
 from .scene.format import SceneFile
 from .tracing.inscatter import estimate_inscattered
-from .tracing.integrator import camera_collisions, render_samples
+from .tracing.integrator import camera_collisions, render_samples, scatter_onward
 from .volume.grid import Medium
 
 MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
@@ -166,67 +177,92 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
 
 
 def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, progress: Progress | None = None,
-                chunk: int = 8192, fallback_paths: int = 4, direct_samples: int = DIRECT_SAMPLES) -> RenderResult:
+                chunk: int = 8192, fallback_paths: int = 4, direct_samples: int = DIRECT_SAMPLES,
+                explicit_bounces: int = 0) -> RenderResult:
     """RPNN render with `samples` network samples per pixel and `direct_samples` times
-    as many single-scattering samples (see the module docstring); `fallback_paths` = 0
-    turns the out-of-distribution fallback off (it is off anyway for a model without
-    a descriptor distribution)."""
+    as many path-traced samples of the first `explicit_bounces` + 1 scattering orders
+    (see the module docstring); the network predicts the rest, queried
+    `explicit_bounces` phase-sampled scatterings after the camera ray's collision
+    (0: at the collision, the paper's estimator). `fallback_paths` = 0 turns the
+    out-of-distribution fallback off (it is off anyway for a model without a
+    descriptor distribution)."""
+    if explicit_bounces < 0:
+        raise RpnnError(f"explicit_bounces is {explicit_bounces}", "use 0 (the paper's estimator) or more")
     camera = scene.camera
     h, w = camera.height, camera.width
     medium = scene.media[0]
     args = scene.kernel_arguments()
+    values, majorants, rows, _, _ = args
     cam = camera.packed()
-    albedo = torch.from_numpy(medium.albedo.astype(np.float32))
-    single = np.zeros((h, w, 4))
+    albedo = medium.albedo.astype(np.float64)
+    path_traced = np.zeros((h, w, 4))
     predicted_sum = np.zeros((h, w, 3))
     hit = np.zeros((h, w), dtype=np.bool_)
     position = np.zeros((h, w, 3))
     direction = np.zeros((h, w, 3))
     fell_back = np.zeros((h, w))
-    network_hits = 0
+    network_samples = 0
     started = time.perf_counter()
-    network = model.network
     distribution = model.distribution if fallback_paths > 0 else None
     max_bounces = int(model.domain.get("max_bounces", 256))
     for s in range(samples):
-        # Single scattering + sky: the path tracer cut after the first vertex (max_bounces = 0).
-        render_samples(*args, cam, seed, s * direct_samples, (s + 1) * direct_samples, 0, single)
+        # Scattering orders 1..explicit_bounces + 1 and the sky: the path tracer cut there.
+        render_samples(*args, cam, seed, s * direct_samples, (s + 1) * direct_samples, explicit_bounces,
+                       path_traced)
         hit[:] = False
         camera_collisions(*args, cam, seed, s, hit, position, direction)
-        points = torch.from_numpy(position[hit])
-        views = torch.from_numpy(direction[hit])
-        network_hits += len(points)
-        scattered = torch.zeros((len(points), 3))
-        outside = torch.zeros(len(points), dtype=torch.bool)
-        for sun in scene.suns:
-            toward = torch.from_numpy(np.ascontiguousarray(sun[None, 0:3])).expand_as(points)
-            weight = torch.from_numpy(sun[3:6].astype(np.float32))
-            for start in range(0, len(points), chunk):
-                sl = slice(start, start + chunk)
-                descriptor = compute_descriptor(medium, points[sl], views[sl], toward[sl], model.descriptor)
-                with torch.no_grad():
-                    predicted = network.predict(descriptor)
-                    if distribution is not None:
-                        outside[sl] |= distribution.outside(descriptor.densities).cpu()
-                scattered[sl] += predicted[:, None] * weight
+        rows_hit, cols_hit = np.nonzero(hit)  # the same row-major order as position[hit]
+        points, views = position[hit], direction[hit]
+        weight = np.tile(albedo, (len(points), 1))
+        network_samples += len(points)
+        if explicit_bounces > 0:
+            onward = np.zeros(len(points), dtype=np.bool_)
+            points_on, views_on, throughput = np.zeros_like(points), np.zeros_like(points), np.zeros_like(points)
+            scatter_onward(values, majorants, rows, points, views, np.tile(medium.phase, (len(points), 1)),
+                           explicit_bounces, seed, s, onward, points_on, views_on, throughput)
+            rows_hit, cols_hit = rows_hit[onward], cols_hit[onward]
+            points, views, weight = points_on[onward], views_on[onward], weight[onward] * throughput[onward]
+        scattered, outside = _network_inscattered(scene, model, points, views, chunk, distribution)
         if outside.any():
-            index = outside.nonzero()[:, 0].numpy()
-            traced = estimate_inscattered(scene, points[index].numpy(), views[index].numpy(),
+            index = np.nonzero(outside)[0]
+            traced = estimate_inscattered(scene, points[index], views[index],
                                           np.tile(medium.phase, (len(index), 1)), max_bounces, seed=seed,
                                           relative_half_width=None, max_samples=fallback_paths,
                                           first_sample=s * fallback_paths)
             scattered[index] = torch.from_numpy(traced.mean).float()
-            rows, cols = np.nonzero(hit)  # the same row-major order as position[hit]
-            fell_back[rows[index], cols[index]] += 1.0
-        predicted_sum[hit] += (scattered * albedo).numpy()
+            fell_back[rows_hit[index], cols_hit[index]] += 1.0
+        predicted_sum[rows_hit, cols_hit] += scattered.numpy() * weight
         if progress is not None:
             progress(s + 1, samples)
     seconds = time.perf_counter() - started
-    rgba = single / (samples * direct_samples)
+    rgba = path_traced / (samples * direct_samples)
     rgba[..., :3] += predicted_sum / samples
     return RenderResult(rgba.astype(np.float32), seconds, samples * direct_samples * w * h,
                         fallback=(fell_back / samples).astype(np.float32),
-                        fallback_fraction=float(fell_back.sum()) / network_hits if network_hits else 0.0)
+                        fallback_fraction=float(fell_back.sum()) / network_samples if network_samples else 0.0)
+
+
+def _network_inscattered(scene: RenderScene, model: ModelFile, points: np.ndarray, views: np.ndarray, chunk: int,
+                         distribution: DescriptorDistribution | None) -> tuple[torch.Tensor, np.ndarray]:
+    """The network's L_i (N, 3) at `points` seen along `views`, summed over suns times
+    their irradiance, and which points have a descriptor (for any sun) outside
+    `distribution` (none without one)."""
+    medium = scene.media[0]
+    points_t, views_t = torch.from_numpy(points), torch.from_numpy(views)
+    scattered = torch.zeros((len(points), 3))
+    outside = torch.zeros(len(points), dtype=torch.bool)
+    for sun in scene.suns:
+        toward = torch.from_numpy(np.ascontiguousarray(sun[None, 0:3])).expand_as(points_t)
+        irradiance = torch.from_numpy(sun[3:6].astype(np.float32))
+        for start in range(0, len(points), chunk):
+            sl = slice(start, start + chunk)
+            descriptor = compute_descriptor(medium, points_t[sl], views_t[sl], toward[sl], model.descriptor)
+            with torch.no_grad():
+                predicted = model.network.predict(descriptor)
+                if distribution is not None:
+                    outside[sl] |= distribution.outside(descriptor.densities).cpu()
+            scattered[sl] += predicted[:, None].cpu() * irradiance
+    return scattered, outside.numpy()
 
 
 FALLBACK_WARNING = 0.05  # fraction of cloud samples path-traced above which the user is told

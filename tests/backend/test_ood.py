@@ -60,19 +60,26 @@ def test_distribution_round_trips_through_the_model_file(tmp_path):
     assert json.loads((tmp_path / "copy.json").read_text())["info"]["ood"]["validation_flagged_fraction"] < 0.002
 
 
-def test_fallback_for_every_sample_is_the_path_tracer(tmp_path):
+@pytest.mark.parametrize("explicit_bounces", [0, 1])
+def test_fallback_for_every_sample_is_the_path_tracer(tmp_path, explicit_bounces):
     # A threshold below every score sends every sample to the path tracer: the image
-    # is then albedo x (direct sun + path-traced L_i), an unbiased full estimate.
+    # is then albedo x (direct sun + path-traced L_i), an unbiased full estimate; with
+    # an explicit bounce, the first two orders plus the L_i path-traced one bounce on.
     _, scene_file, scene = _scene(tmp_path)
     model, _, _ = load_for_scene(None, scene_file, scene)
     model.distribution.threshold = torch.tensor(-1.0)
-    fallback = render_rpnn(scene, model, 64, 1, fallback_paths=2, direct_samples=1)
+    fallback = render_rpnn(scene, model, 64, 1, fallback_paths=2, direct_samples=1,
+                           explicit_bounces=explicit_bounces)
     reference = render_path_traced(scene, 512, 2, 256).rgba
-    np.testing.assert_allclose(fallback.fallback, fallback.rgba[..., 3], atol=1e-6)  # every hit fell back
+    alpha = fallback.rgba[..., 3]
+    if explicit_bounces == 0:  # every hit fell back
+        np.testing.assert_allclose(fallback.fallback, alpha, atol=1e-6)
+    else:  # every bounce that collided fell back; in this thick cloud most do
+        assert np.all(fallback.fallback <= alpha + 1e-6) and fallback.fallback.sum() > 0.7 * alpha.sum()
     assert fallback.rgba[..., :3].mean() == pytest.approx(reference[..., :3].mean(), rel=0.04)
-    # The path-traced L_i carries the multiple scattering: well above single scattering.
-    single = render_path_traced(scene, 256, 3, 0).rgba
-    assert fallback.rgba[..., :3].mean() > 1.3 * single[..., :3].mean()
+    # The path-traced L_i carries the multiple scattering: well above the orders traced explicitly.
+    explicit = render_path_traced(scene, 256, 3, explicit_bounces).rgba
+    assert fallback.rgba[..., :3].mean() > 3.0 * explicit[..., :3].mean()
 
 
 def test_densities_beyond_training_fall_back_and_in_range_clouds_do_not(tmp_path):

@@ -61,6 +61,26 @@ def test_prediction_adds_albedo_times_irradiance(tmp_path):
     np.testing.assert_allclose(constant[..., 0] - zero[..., 0], 0.99 * 3.0 * 0.1 * hit, rtol=1e-4, atol=1e-6)
 
 
+def test_an_explicit_bounce_moves_the_second_scattering_order_to_the_path_tracer(tmp_path):
+    # With L_i = 0 and one explicit bounce the image is the path tracer's first two
+    # scattering orders (max_bounces = 1), not one: nothing is dropped or counted twice.
+    scene_file, scene = _scene(tmp_path)
+    rpnn = render_rpnn(scene, _constant_model(0.0), 64, 1, explicit_bounces=1).rgba
+    double = render_path_traced(scene, 512, 2, 1).rgba[..., :3].mean()
+    single = render_path_traced(scene, 512, 3, 0).rgba[..., :3].mean()
+    assert double > 1.15 * single
+    assert rpnn[..., :3].mean() == pytest.approx(double, rel=0.03)
+    # A constant prediction adds at most albedo^2 x irradiance x value where the camera
+    # ray collides (the bounce may escape), and nearly that in this thick cloud.
+    constant = render_rpnn(scene, _constant_model(0.1), 64, 1, explicit_bounces=1).rgba
+    added = constant[..., 0] - rpnn[..., 0]
+    bound = 0.99 ** 2 * 3.0 * 0.1 * rpnn[..., 3]
+    assert np.all(added <= bound + 1e-5)
+    assert added.sum() > 0.7 * bound.sum()
+    with pytest.raises(RpnnError, match="explicit_bounces"):
+        render_rpnn(scene, _constant_model(0.0), 1, 1, explicit_bounces=-1)
+
+
 @pytest.mark.parametrize("change, message", [
     (dict(phase={"type": "henyey_greenstein", "g": 0.5}), "trained for Henyey-Greenstein g = 0.857"),
     (dict(phase={"type": "mie", "diameter_um": 10.0}), "trained for Henyey-Greenstein"),
