@@ -62,8 +62,10 @@ class _BackendRender:
             self.report({"WARNING"}, warning)
         command = [*configured_backend(context), "render", str(result.scene_path), "-o", str(self.output),
                    "--method", BACKEND_METHOD[self.method], "--samples", str(samples), "--progress", "lines"]
-        if settings.model and self.method == "RPNN":
-            command += ["--model", bpy.path.abspath(settings.model)]
+        if self.method == "RPNN":
+            command += ["--explicit-bounces", str(settings.explicit_bounces)]
+            if settings.model:
+                command += ["--model", bpy.path.abspath(settings.model)]
         return command
 
     def finish(self, context: bpy.types.Context) -> None:

@@ -11,6 +11,7 @@ def draw_rpnn_panel(layout: bpy.types.UILayout, context: bpy.types.Context) -> N
     layout.prop(settings, "samples")
     layout.prop(settings, "max_bounces")
     if settings.method == "RPNN":
+        layout.prop(settings, "explicit_bounces")
         layout.prop(settings, "model")
     layout.prop(settings, "output_dir")
     col = layout.column(align=True)

@@ -27,6 +27,8 @@ def _arguments() -> argparse.Namespace:
     parser.add_argument("--blend", type=Path, help="open this .blend first (needed with the bpy wheel)")
     parser.add_argument("--method", choices=sorted(METHODS), default="rpnn")
     parser.add_argument("--samples", type=int, default=16)
+    parser.add_argument("--explicit-bounces", type=int,
+                        help="RPNN: scatterings path-traced before the network (default: the scene's setting)")
     parser.add_argument("--output", type=Path, required=True, help="the EXR to write")
     parser.add_argument("--preview", type=Path, help="also save a PNG with the scene's view transform")
     return parser.parse_args(argv)
@@ -49,6 +51,11 @@ def main() -> int:
             return 1
         bpy.ops.wm.open_mainfile(filepath=str(args.blend))
     _ensure_addon()
+    if args.explicit_bounces is not None:
+        if args.explicit_bounces < 0:
+            print(f"render_rpnn: error: --explicit-bounces is {args.explicit_bounces}: use 0 or more", file=sys.stderr)
+            return 1
+        bpy.context.scene.rpnn.explicit_bounces = args.explicit_bounces
     output = args.output.resolve()
     try:
         result = bpy.ops.rpnn.render(method=METHODS[args.method], samples=args.samples, filepath=str(output))

@@ -214,6 +214,7 @@ def test_operator_renders_into_the_compositor(tmp_path):
 
 def test_rpnn_method_renders_through_the_operator(tmp_path):
     out = tmp_path / "rpnn.exr"
+    bounce_out = tmp_path / "rpnn-bounce.exr"
     result = run_blender(RENDER + f"""
         scene, volume = basic_scene({str(tmp_path)!r})
         node = volume.active_material.node_tree.nodes["Principled Volume"]
@@ -224,11 +225,19 @@ def test_rpnn_method_renders_through_the_operator(tmp_path):
         status, message = attempt(method="RPNN", samples=2, filepath={str(out)!r})
         group = scene.compositing_node_group
         image = group.nodes["Image"].image if group else None
-        report(status=status, message=message, image=image and image.name, type=image and image.type,
-               size=image and list(image.size), channels=image and image.channels)
+        facts = dict(image=image and image.name, type=image and image.type, size=image and list(image.size),
+                     channels=image and image.channels)
+        scene.rpnn.explicit_bounces = 1
+        bounce = attempt(method="RPNN", samples=2, filepath={str(bounce_out)!r})
+        report(status=status, message=message, bounce=bounce, **facts)
     """, tmp_path)
     assert result["status"] == ["FINISHED"], result["message"]
+    assert result["bounce"][0] == ["FINISHED"], result["bounce"]
     image = read_exr(out)
+    # The setting reaches the backend: same seed, another estimator, another image of the same cloud.
+    bounced = read_exr(bounce_out)
+    np.testing.assert_array_equal(bounced[..., 3], image[..., 3])
+    assert np.abs(bounced[..., :3] - image[..., :3]).max() > 1e-3
     # The EXR's extra 'fallback' channel must not turn it into a multilayer image for Blender.
     assert result["image"] == "RPNN Render" and result["type"] == "IMAGE" and result["channels"] == 4
     assert result["size"] == [image.shape[1], image.shape[0]]
