@@ -10,7 +10,7 @@ import pytest
 
 from rpnn.bench.chart import BUNDLED, _speedup
 from rpnn.bench.common import cached_reference, converged_rung
-from rpnn.bench.rpnn import flip_noise_free, halo_brightness, reference_noise_flip
+from rpnn.bench.rpnn import flip_noise_free, halo_brightness, reference_noise_flip, summarize
 from rpnn.bench.flicker import frame_scene, temporal_noise
 from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
 from rpnn.cli import main
@@ -217,9 +217,43 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     assert model["mean_relmse_without_reference_noise"] == pytest.approx(max(model["mean_relmse"] - noise, 0.0))
     # The reference is kept and reused by the next run into the same folder (also one
     # kept without its render time, as the committed 16384-spp one is).
+    # The second run renders with one explicit bounce: another RPNN image, same reference.
     reference = next(out.glob("validation_0_reference_*.exr"))
     stamp = reference.stat().st_mtime_ns
     reference.with_suffix(".seconds").unlink()
+    first = _rpnn_errors(out / "bench_rpnn.csv")
     capsys.readouterr()
-    assert main(args) == 0
+    assert main(args + ["--explicit-bounces", "1"]) == 0
     assert reference.stat().st_mtime_ns == stamp and "render time not kept" in capsys.readouterr().out
+    assert summary["explicit_bounces"] == 0
+    assert json.loads((out / "bench_rpnn.json").read_text())["explicit_bounces"] == 1
+    assert _rpnn_errors(out / "bench_rpnn.csv") != first
+
+
+def _rpnn_errors(path):
+    with open(path, newline="") as f:
+        return [row["relmse"] for row in csv.DictReader(f) if row["model"]]
+
+
+def _summary_rows(flips: list[float], relmse: float = 0.002) -> list[dict]:
+    """One model converged at its only rung on each cloud, with FLIP flips[i] on cloud i,
+    and a path tracer rung per cloud."""
+    rows = []
+    for index, flip in enumerate(flips):
+        common = dict(scene=f"validation_{index}", flip_noise_free=flip, halo_brightness=1.0, relmse_cloud=relmse,
+                      flip_cloud=flip, coverage=0.5)
+        rows.append(dict(common, label="path tracer", model="", weights=0, spp=16, seconds=10.0, relmse=0.1, flip=0.2))
+        rows.append(dict(common, label="RPNN m", model="m", weights=1000, spp=4, seconds=1.0, relmse=relmse, flip=flip))
+    return rows
+
+
+def test_targets_are_met_on_every_cloud_not_on_average():
+    clouds = [{"reference_noise_relmse": 0.0}] * 2
+    assert summarize(_summary_rows([0.04, 0.049]), clouds, ["m"], 0)["models"][0]["meets_targets"]
+    # A mean of 0.045 with one cloud at 0.06 misses, and so does one cloud's relMSE above 0.01.
+    missing = summarize(_summary_rows([0.03, 0.06]), clouds, ["m"], 0)
+    assert not missing["models"][0]["meets_targets"] and missing["models"][0]["mean_lowest_flip"] < 0.05
+    assert missing["default_reason"].startswith("no model meets")
+    rows = _summary_rows([0.03, 0.04])
+    rows[-1]["relmse"] = 0.015
+    assert not summarize(rows, clouds, ["m"], 1)["models"][0]["meets_targets"]

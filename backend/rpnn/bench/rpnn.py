@@ -9,6 +9,10 @@ against the reference. The speed-up is the path tracer's time to reach the RPNN'
 converged error (the first rung within 10% of its lowest relMSE; the path tracer's
 error is interpolated as relMSE proportional to 1/time from its own ladder) over the
 RPNN's time there; the table's errors are those of that rung.
+A model meets the targets when every cloud's converged relMSE and lowest FLIP are
+within them (not their means); the default is the smallest model that does.
+--explicit-bounces renders every RPNN image with that many explicit bounces
+(rpnn.render_rpnn).
 Errors are reported over the whole frame and over the cloud's pixels only (where the
 reference's alpha exceeds 0.01): the sky around a cloud is error-free for every
 method and dilutes whole-frame means by the cloud's coverage.
@@ -159,6 +163,54 @@ def _pt_time_for(error: float, pt_rows: list[dict]) -> float:
     return float(efficiency / error)
 
 
+def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_bounces: int) -> dict:
+    """Per model: the converged rung's errors and speed-up, the lowest FLIP per cloud,
+    whether it meets the targets on every cloud; and the default model (the smallest
+    that does, else the most accurate by relMSE)."""
+    summary = {"relmse_target": RELMSE_TARGET, "flip_target": FLIP_TARGET, "explicit_bounces": explicit_bounces,
+               "clouds": clouds, "models": []}
+    for model_name in names:
+        finals, speedups, denoised, best_flips, best_noise_free = [], [], [], [], []
+        for index in range(len(clouds)):
+            name = f"validation_{index}"
+            ladder_rows = [r for r in rows if r["scene"] == name and r["model"] == model_name]
+            final = converged_rung(ladder_rows, "relmse")
+            best_flips.append(min(ladder_rows, key=lambda r: r["flip"]))
+            best_noise_free.append(min(r["flip_noise_free"] for r in ladder_rows))
+            pt_rows = [r for r in rows if r["scene"] == name and r["label"] == "path tracer"]
+            finals.append(final)
+            speedups.append(_pt_time_for(final["relmse"], pt_rows) / final["seconds"])
+            denoised.append(max(final["relmse"] - clouds[index]["reference_noise_relmse"], 0.0))
+        entry = {"model": model_name, "weights": finals[0]["weights"], "spp": finals[0]["spp"],
+                 "mean_relmse": float(np.mean([f["relmse"] for f in finals])),
+                 "mean_relmse_without_reference_noise": float(np.mean(denoised)),
+                 "mean_flip": float(np.mean([f["flip"] for f in finals])),
+                 # FLIP keeps falling after relMSE has converged (it sees the remaining noise).
+                 "mean_lowest_flip": float(np.mean([f["flip"] for f in best_flips])),
+                 "lowest_flip_spp": best_flips[0]["spp"],
+                 "lowest_flip_per_cloud": [f["flip"] for f in best_flips],
+                 "lowest_flip_noise_free_per_cloud": best_noise_free,
+                 "mean_lowest_flip_noise_free": float(np.mean(best_noise_free)),
+                 "halo_brightness_per_cloud": [f["halo_brightness"] for f in finals],
+                 "mean_relmse_cloud": float(np.mean([f["relmse_cloud"] for f in finals])),
+                 "mean_flip_cloud": float(np.mean([f["flip_cloud"] for f in finals])),
+                 "mean_coverage": float(np.mean([f["coverage"] for f in finals])),
+                 "mean_seconds": float(np.mean([f["seconds"] for f in finals])),
+                 "speedup_vs_path_tracer_at_equal_error": float(np.exp(np.mean(np.log(speedups))))}
+        entry["relmse_per_cloud"] = [f["relmse"] for f in finals]
+        # Per cloud, not on average: a model that misses on one validation cloud misses.
+        entry["meets_targets"] = (max(entry["relmse_per_cloud"]) <= RELMSE_TARGET
+                                  and max(entry["lowest_flip_per_cloud"]) <= FLIP_TARGET)
+        summary["models"].append(entry)
+    meeting = [m for m in summary["models"] if m["meets_targets"]]
+    choice = min(meeting, key=lambda m: m["weights"]) if meeting else min(summary["models"],
+                                                                           key=lambda m: m["mean_relmse"])
+    summary["default"] = choice["model"]
+    summary["default_reason"] = ("smallest model meeting the targets" if meeting
+                                 else "no model meets the targets: the most accurate one")
+    return summary
+
+
 def bench_rpnn(args: argparse.Namespace) -> None:
     set_threads(args.threads)
     models = args.models or sorted(MODELS.glob("rpnn-*.safetensors"))
@@ -217,9 +269,9 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                 check_domain(model, scene_file, scene)
                 weights = sum(p.numel() for p in model.network.parameters())
                 label = f"RPNN {model_name} ({weights / 1e3:.0f}k weights)"
-                render_rpnn(scene, model, 1, index)  # warm-up
+                render_rpnn(scene, model, 1, index, explicit_bounces=args.explicit_bounces)  # warm-up
                 for spp in ladder:
-                    result = render_rpnn(scene, model, spp, index)
+                    result = render_rpnn(scene, model, spp, index, explicit_bounces=args.explicit_bounces)
                     rows.append(dict(scene=name, label=label, model=model_name, weights=weights, spp=spp,
                                      seconds=result.seconds, **errors(result.rgba)))
                     r = rows[-1]
@@ -241,43 +293,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    summary = {"relmse_target": RELMSE_TARGET, "flip_target": FLIP_TARGET, "clouds": clouds, "models": []}
-    for model_name in names:
-        finals, speedups, denoised, best_flips, best_noise_free = [], [], [], [], []
-        for index in range(args.clouds):
-            name = f"validation_{index}"
-            ladder_rows = [r for r in rows if r["scene"] == name and r["model"] == model_name]
-            final = converged_rung(ladder_rows, "relmse")
-            best_flips.append(min(ladder_rows, key=lambda r: r["flip"]))
-            best_noise_free.append(min(r["flip_noise_free"] for r in ladder_rows))
-            pt_rows = [r for r in rows if r["scene"] == name and r["label"] == "path tracer"]
-            finals.append(final)
-            speedups.append(_pt_time_for(final["relmse"], pt_rows) / final["seconds"])
-            denoised.append(max(final["relmse"] - clouds[index]["reference_noise_relmse"], 0.0))
-        entry = {"model": model_name, "weights": finals[0]["weights"], "spp": finals[0]["spp"],
-                 "mean_relmse": float(np.mean([f["relmse"] for f in finals])),
-                 "mean_relmse_without_reference_noise": float(np.mean(denoised)),
-                 "mean_flip": float(np.mean([f["flip"] for f in finals])),
-                 # FLIP keeps falling after relMSE has converged (it sees the remaining noise).
-                 "mean_lowest_flip": float(np.mean([f["flip"] for f in best_flips])),
-                 "lowest_flip_spp": best_flips[0]["spp"],
-                 "lowest_flip_per_cloud": [f["flip"] for f in best_flips],
-                 "lowest_flip_noise_free_per_cloud": best_noise_free,
-                 "mean_lowest_flip_noise_free": float(np.mean(best_noise_free)),
-                 "halo_brightness_per_cloud": [f["halo_brightness"] for f in finals],
-                 "mean_relmse_cloud": float(np.mean([f["relmse_cloud"] for f in finals])),
-                 "mean_flip_cloud": float(np.mean([f["flip_cloud"] for f in finals])),
-                 "mean_coverage": float(np.mean([f["coverage"] for f in finals])),
-                 "mean_seconds": float(np.mean([f["seconds"] for f in finals])),
-                 "speedup_vs_path_tracer_at_equal_error": float(np.exp(np.mean(np.log(speedups))))}
-        entry["meets_targets"] = entry["mean_relmse"] <= RELMSE_TARGET and entry["mean_lowest_flip"] <= FLIP_TARGET
-        summary["models"].append(entry)
-    meeting = [m for m in summary["models"] if m["meets_targets"]]
-    choice = min(meeting, key=lambda m: m["weights"]) if meeting else min(summary["models"],
-                                                                           key=lambda m: m["mean_relmse"])
-    summary["default"] = choice["model"]
-    summary["default_reason"] = ("smallest model meeting the targets" if meeting
-                                 else "no model meets the targets: the most accurate one")
+    summary = summarize(rows, clouds, names, args.explicit_bounces)
     (out / "bench_rpnn.json").write_text(json.dumps(summary, indent=2) + "\n")
     print("\nmodel      weights  spp  relMSE (- ref. noise)  FLIP    cloud: relMSE  FLIP    seconds  speed-up vs PT"
           "  lowest FLIP (spp)  noise-free ref.")
