@@ -44,8 +44,11 @@ class DescriptorDistribution:
         """(N,) novelty scores of descriptors (N, levels, 225)."""
         centred = densities.reshape(len(densities), -1).to(self.mean.dtype) - self.mean
         coordinates = centred @ self.basis
-        residual = centred - coordinates @ self.basis.T
-        return (coordinates ** 2 / self.variance).sum(dim=1) + (residual ** 2).sum(dim=1) / self.residual_scale
+        # The basis is orthonormal, so |r|^2 = |centred|^2 - |coordinates|^2: no
+        # back-projection into the descriptor space (half the cost at render time).
+        squared = coordinates * coordinates
+        residual = ((centred * centred).sum(dim=1) - squared.sum(dim=1)).clamp_min(0.0)
+        return (squared / self.variance).sum(dim=1) + residual / self.residual_scale
 
     def outside(self, densities: torch.Tensor) -> torch.Tensor:
         """(N,) True where a descriptor is out of the training distribution."""

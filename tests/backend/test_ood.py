@@ -50,6 +50,18 @@ def test_held_out_descriptors_pass_and_novel_ones_are_flagged():
     assert distribution.outside(off_subspace).float().mean() > 0.9
 
 
+def test_score_is_the_mahalanobis_distance_plus_the_normalised_projection_residual():
+    distribution = load_model(MODELS / "rpnn-k6-w64.safetensors").distribution
+    probe = torch.rand(256, 6, 225, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    centred = probe.reshape(256, -1) - distribution.mean.double()
+    basis = distribution.basis.double()
+    coordinates = centred @ basis
+    residual = centred - coordinates @ basis.T
+    expected = ((coordinates ** 2 / distribution.variance.double()).sum(dim=1)
+                + (residual ** 2).sum(dim=1) / distribution.residual_scale.double())
+    torch.testing.assert_close(distribution.score(probe.float()).double(), expected, rtol=1e-4, atol=0.0)
+
+
 def test_distribution_round_trips_through_the_model_file(tmp_path):
     model = load_model(MODELS / "rpnn-k5-w64.safetensors")
     assert model.distribution is not None
