@@ -31,6 +31,16 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _bounces(text: str) -> int | str:
+    """'auto' or a count >= 0."""
+    if text == "auto":
+        return text
+    try:
+        return _non_negative_int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be auto or a count >= 0, got {text!r}") from None
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rpnn", description="RPNN cloud rendering backend.")
     parser.add_argument("--version", action="version", version=f"rpnn {__version__}")
@@ -49,10 +59,10 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--direct-samples", type=_positive_int, default=8,
                         help="RPNN: single-scattering samples per network sample (cheap; they carry the direct "
                              "sun's noise)")
-    render.add_argument("--explicit-bounces", type=_non_negative_int, default=0,
+    render.add_argument("--explicit-bounces", type=_bounces, default="auto",
                         help="RPNN: scatterings path-traced before the network takes over (0: the paper's estimator, "
                              "smoothest at low sample counts; 1: the network queried one bounce later, less biased, "
-                             "noisier; see docs/rpnn.md)")
+                             "noisier; auto, the default: 1 from 128 samples per pixel on, else 0; see docs/rpnn.md)")
     render.add_argument("--samples", type=_positive_int, help="override samples per pixel")
     render.add_argument("--seed", type=int, help="override the random seed")
     render.add_argument("--max-bounces", type=int, help="override the maximum number of scattering bounces")

@@ -41,16 +41,18 @@ def render_command(args: argparse.Namespace) -> None:
     started = time.perf_counter()
     scene = build_render_scene(scene_file)
     if method == "rpnn":
-        from .render_rpnn import fallback_warnings, load_for_scene, render_rpnn
+        from .render_rpnn import explicit_bounces_for, fallback_warnings, load_for_scene, render_rpnn
 
         model, model_path, warnings = load_for_scene(args.model, scene_file, scene)
+        bounces = explicit_bounces_for(samples) if args.explicit_bounces == "auto" else args.explicit_bounces
         print(f"rpnn: model {model_path.name} ({model.descriptor.levels} levels, "
-              f"width {model.network.config.width})", file=sys.stderr, flush=True)
+              f"width {model.network.config.width}), {bounces} explicit bounce{'s' * (bounces != 1)}"
+              f"{' (auto)' if args.explicit_bounces == 'auto' else ''}", file=sys.stderr, flush=True)
         for warning in warnings:
             print(f"rpnn: warning: {warning}", file=sys.stderr, flush=True)
         with progress_reporter(args.progress, "RPNN", samples, "spp") as progress:
             result = render_rpnn(scene, model, samples, seed, progress, fallback_paths=args.fallback_paths,
-                                 direct_samples=args.direct_samples, explicit_bounces=args.explicit_bounces)
+                                 direct_samples=args.direct_samples, explicit_bounces=bounces)
         if model.distribution is None:
             print(f"rpnn: warning: {model_path.name} has no descriptor distribution, so no sample can fall back "
                   "to path tracing; add one with `rpnn calibrate`", file=sys.stderr, flush=True)
@@ -68,6 +70,7 @@ def render_command(args: argparse.Namespace) -> None:
     print(json.dumps({"output": str(args.output), "method": method, "samples": samples, "render_seconds": round(result.seconds, 3),
                       "total_seconds": round(time.perf_counter() - started, 3),
                       "paths_per_second": round(result.paths / max(result.seconds, 1e-9)),
+                      **({"explicit_bounces": bounces} if method == "rpnn" else {}),
                       **({"fallback_fraction": round(result.fallback_fraction, 6)} if result.fallback is not None
                          else {})}))
 

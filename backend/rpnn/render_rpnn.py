@@ -67,10 +67,20 @@ MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
 # query each, and the direct sun is the RPNN's main remaining noise (measured in
 # `rpnn bench chart`).
 DIRECT_SAMPLES = 8
+# From this many samples per pixel on, `auto` explicit bounces is 1, below it 0: on the
+# bench's validation clouds one bounce has the lower FLIP on every cloud from 64 spp on
+# and a relMSE within 25% of the paper's estimator's at 128 spp (lower at 256), while
+# below 64 spp its extra noise dominates (docs/rpnn.md, "Explicit bounces").
+AUTO_BOUNCE_SAMPLES = 128
 # The default width: the smallest shipped model that meets the accuracy targets in
 # `rpnn bench rpnn`, or, as now, the most accurate by relMSE when none meets them on
 # every validation cloud; see samples/models/README.md.
 DEFAULT_WIDTH = 64
+
+
+def explicit_bounces_for(samples: int) -> int:
+    """The explicit bounces `auto` chooses for a render of `samples` samples per pixel."""
+    return 1 if samples >= AUTO_BOUNCE_SAMPLES else 0
 
 
 def levels_needed(size_mfp: float, base_spacing_mfp: float = 0.5) -> int:

@@ -1,16 +1,21 @@
 """The RPNN renderer: domain checks, and the composition of Monte Carlo and prediction."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
+
+from rpnn.cli import main
 
 from rpnn.descriptor import DescriptorConfig
 from rpnn.errors import RpnnError
 from rpnn.model_io import ModelFile
 from rpnn.network import NetworkConfig, RadiancePredictor
 from rpnn.render import render_path_traced
-from rpnn.render_rpnn import (check_domain, cloud_size_mfp, levels_needed, load_for_scene, render_rpnn,
-                              select_model, shipped_models)
+from rpnn.image_io import read_exr
+from rpnn.render_rpnn import (AUTO_BOUNCE_SAMPLES, check_domain, cloud_size_mfp, levels_needed, load_for_scene,
+                              render_rpnn, select_model, shipped_models)
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.volume.procedural import CloudShape, cumulus
@@ -79,6 +84,34 @@ def test_an_explicit_bounce_moves_the_second_scattering_order_to_the_path_tracer
     assert added.sum() > 0.7 * bound.sum()
     with pytest.raises(RpnnError, match="explicit_bounces"):
         render_rpnn(scene, _constant_model(0.0), 1, 1, explicit_bounces=-1)
+
+
+def test_auto_explicit_bounces_switch_to_one_at_the_documented_sample_count(tmp_path, capsys):
+    values = cumulus(CloudShape(resolution=32, noise_octaves=3), seed=5)
+    path = write_scene(tmp_path, scene_dict(
+        str(write_grid(tmp_path, values)), box_matrix(2.0, 32), density=40.0, albedo=(0.99,) * 3,
+        phase={"type": "henyey_greenstein", "g": 0.857}, suns=[SUN],
+        camera=perspective_camera((0, -4.5, 0), (12, 9), focal_length_mm=80.0)))
+
+    def render(samples, *bounces):
+        out = tmp_path / f"{samples}-{'-'.join(bounces) or 'default'}.exr"
+        assert main(["render", str(path), "-o", str(out), "--method", "rpnn", "--samples", str(samples),
+                     "--progress", "none", *(["--explicit-bounces", *bounces] if bounces else [])]) == 0
+        captured = capsys.readouterr()
+        return json.loads(captured.out.strip().splitlines()[-1])["explicit_bounces"], captured.err, read_exr(out)
+
+    below, err, _ = render(AUTO_BOUNCE_SAMPLES - 1)
+    assert below == 0 and "0 explicit bounces (auto)" in err
+    auto, err, image = render(AUTO_BOUNCE_SAMPLES)
+    assert auto == 1 and "1 explicit bounce (auto)" in err
+    one, err, explicit = render(AUTO_BOUNCE_SAMPLES, "1")
+    assert one == 1 and "(auto)" not in err
+    np.testing.assert_array_equal(image, explicit)
+    zero, _, paper = render(AUTO_BOUNCE_SAMPLES, "0")
+    assert zero == 0 and np.abs(paper - image).max() > 1e-3
+    with pytest.raises(SystemExit) as exit_info:
+        render(2, "two")
+    assert exit_info.value.code == 2 and "auto or a count" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("change, message", [
