@@ -63,7 +63,8 @@ class _BackendRender:
         command = [*configured_backend(context), "render", str(result.scene_path), "-o", str(self.output),
                    "--method", BACKEND_METHOD[self.method], "--samples", str(samples), "--progress", "lines"]
         if self.method == "RPNN":
-            command += ["--explicit-bounces", str(settings.explicit_bounces)]
+            bounces = "auto" if settings.explicit_bounces_auto else str(settings.explicit_bounces)
+            command += ["--explicit-bounces", bounces]
             if settings.model:
                 command += ["--model", bpy.path.abspath(settings.model)]
         return command

@@ -12,10 +12,13 @@ class RPNNSceneSettings(bpy.types.PropertyGroup):
                                    description="Samples per pixel")
     max_bounces: bpy.props.IntProperty(name="Max Bounces", default=256, min=0, soft_max=4096,
                                        description="Scattering events per path (Cycles: Volume Bounces)")
+    explicit_bounces_auto: bpy.props.BoolProperty(
+        name="Auto", default=True,
+        description="RPNN: choose the explicit bounces from the samples (1 from 128 samples on, else 0)")
     explicit_bounces: bpy.props.IntProperty(
         name="Explicit Bounces", default=0, min=0, soft_max=2,
         description="RPNN: scatterings path-traced before the network takes over. 0: smoothest at low sample "
-                    "counts; 1: closer to the path-traced result at 64 samples and more (less of the network's "
+                    "counts; 1: closer to the path-traced result at 128 samples and more (less of the network's "
                     "bias), noisier below")
     seed: bpy.props.IntProperty(name="Seed", default=0, min=0)
     model: bpy.props.StringProperty(name="Model", subtype="FILE_PATH",

@@ -11,7 +11,11 @@ def draw_rpnn_panel(layout: bpy.types.UILayout, context: bpy.types.Context) -> N
     layout.prop(settings, "samples")
     layout.prop(settings, "max_bounces")
     if settings.method == "RPNN":
-        layout.prop(settings, "explicit_bounces")
+        row = layout.row(align=True)
+        count = row.row(align=True)
+        count.enabled = not settings.explicit_bounces_auto
+        count.prop(settings, "explicit_bounces")
+        row.prop(settings, "explicit_bounces_auto", toggle=True)
         layout.prop(settings, "model")
     layout.prop(settings, "output_dir")
     col = layout.column(align=True)

@@ -27,8 +27,9 @@ def _arguments() -> argparse.Namespace:
     parser.add_argument("--blend", type=Path, help="open this .blend first (needed with the bpy wheel)")
     parser.add_argument("--method", choices=sorted(METHODS), default="rpnn")
     parser.add_argument("--samples", type=int, default=16)
-    parser.add_argument("--explicit-bounces", type=int,
-                        help="RPNN: scatterings path-traced before the network (default: the scene's setting)")
+    parser.add_argument("--explicit-bounces",
+                        help="RPNN: scatterings path-traced before the network, or auto (default: the scene's "
+                             "setting)")
     parser.add_argument("--output", type=Path, required=True, help="the EXR to write")
     parser.add_argument("--preview", type=Path, help="also save a PNG with the scene's view transform")
     return parser.parse_args(argv)
@@ -52,10 +53,14 @@ def main() -> int:
         bpy.ops.wm.open_mainfile(filepath=str(args.blend))
     _ensure_addon()
     if args.explicit_bounces is not None:
-        if args.explicit_bounces < 0:
-            print(f"render_rpnn: error: --explicit-bounces is {args.explicit_bounces}: use 0 or more", file=sys.stderr)
-            return 1
-        bpy.context.scene.rpnn.explicit_bounces = args.explicit_bounces
+        settings = bpy.context.scene.rpnn
+        settings.explicit_bounces_auto = args.explicit_bounces == "auto"
+        if not settings.explicit_bounces_auto:
+            if not args.explicit_bounces.isdigit():
+                print(f"render_rpnn: error: --explicit-bounces is {args.explicit_bounces!r}: use auto or a count "
+                      "of 0 or more", file=sys.stderr)
+                return 1
+            settings.explicit_bounces = int(args.explicit_bounces)
     output = args.output.resolve()
     try:
         result = bpy.ops.rpnn.render(method=METHODS[args.method], samples=args.samples, filepath=str(output))

@@ -227,6 +227,7 @@ def test_rpnn_method_renders_through_the_operator(tmp_path):
         image = group.nodes["Image"].image if group else None
         facts = dict(image=image and image.name, type=image and image.type, size=image and list(image.size),
                      channels=image and image.channels)
+        scene.rpnn.explicit_bounces_auto = False
         scene.rpnn.explicit_bounces = 1
         bounce = attempt(method="RPNN", samples=2, filepath={str(bounce_out)!r})
         report(status=status, message=message, bounce=bounce, **facts)
@@ -437,3 +438,7 @@ def test_headless_script_with_the_bpy_wheel(tmp_path):
                               "--method", "rpnn", "--output", str(tmp_path / "rpnn.exr")],
                              capture_output=True, text=True, env=env)
     assert failing.returncode == 1 and "trained for Henyey-Greenstein" in failing.stderr
+    bad = subprocess.run([sys.executable, str(REPO / "samples" / "render_rpnn.py"), "--blend", str(blend),
+                          "--explicit-bounces", "two", "--output", str(tmp_path / "bad.exr")],
+                         capture_output=True, text=True, env=env)
+    assert bad.returncode == 1 and "use auto or a count" in bad.stderr and not (tmp_path / "bad.exr").exists()
