@@ -257,3 +257,31 @@ def test_targets_are_met_on_every_cloud_not_on_average():
     rows = _summary_rows([0.03, 0.04])
     rows[-1]["relmse"] = 0.015
     assert not summarize(rows, clouds, ["m"], 1)["models"][0]["meets_targets"]
+
+
+def _speed_rows(rpnn_errors: list[float], noise: float) -> list[dict]:
+    """One cloud: a path tracer whose error against the noise-free image is 1 / seconds,
+    and an RPNN ladder (1 s, 4 s, ...) with the given errors; every relMSE as measured
+    against a reference with `noise`."""
+    common = dict(scene="validation_0", flip=0.04, flip_noise_free=0.04, halo_brightness=1.0, relmse_cloud=0.0,
+                  flip_cloud=0.04, coverage=0.5)
+    rows = [dict(common, label="path tracer", model="", weights=0, spp=spp, seconds=seconds,
+                 relmse=1.0 / seconds + noise) for spp, seconds in ((64, 10.0), (256, 40.0))]
+    rows += [dict(common, label="RPNN m", model="m", weights=1000, spp=4 ** (i + 1), seconds=4.0 ** i,
+                  relmse=error + noise) for i, error in enumerate(rpnn_errors)]
+    return rows
+
+
+def test_speedup_compares_errors_against_the_noise_free_image():
+    noise = 0.001
+    clouds = [{"reference_noise_relmse": noise}]
+    model = summarize(_speed_rows([0.003, 0.001], noise), clouds, ["m"], 0)["models"][0]
+    # Converged at 4 s with an error of 0.001: the path tracer needs 1000 s for that.
+    assert model["spp"] == 16 and not model["speedup_is_lower_bound"]
+    assert model["speedup_vs_path_tracer_at_equal_error"] == pytest.approx(250.0)
+    # At the measured 0.002 the reference's noise would be counted as the RPNN's error.
+    assert model["speedup_at_equal_measured_error"] == pytest.approx((1.01 + 1.04) / 2 / 0.002 / 4.0)
+    # An error far below the reference's noise is not resolved: held at a quarter of it.
+    unresolved = summarize(_speed_rows([0.003, 0.00001], noise), clouds, ["m"], 0)["models"][0]
+    assert unresolved["speedup_is_lower_bound"]
+    assert unresolved["speedup_vs_path_tracer_at_equal_error"] == pytest.approx(1.0 / (0.25 * noise) / 4.0)

@@ -6,9 +6,16 @@ random upper direction, no sky (the RPNN does not model sky in-scattering). For 
 scene: a converged path-traced reference; every model at a ladder of samples per
 pixel; our path tracer at a ladder. Error is relMSE (eps 0.01) and mean HDR-FLIP
 against the reference. The speed-up is the path tracer's time to reach the RPNN's
-converged error (the first rung within 10% of its lowest relMSE; the path tracer's
-error is interpolated as relMSE proportional to 1/time from its own ladder) over the
-RPNN's time there; the table's errors are those of that rung.
+converged error over the RPNN's time there, both errors taken against the noise-free
+image: a relMSE against the reference is the image's own error plus the reference's
+noise (reference_noise_relmse, estimated from the path tracer's ladder), and near the
+reference's noise that sum would credit the path tracer with the reference's own
+error. Converged is the first rung within 10% of the lowest such error; the path
+tracer's is interpolated as proportional to 1/time from its own ladder. An RPNN error
+below a quarter of the reference's noise is not resolved: it is held there, and the
+speed-up is then a lower bound (speedup_is_lower_bound). speedup_at_equal_measured_error
+compares the same rung at the errors as measured (benches before 2026-12-15 reported
+that, and chose the rung by measured error too); the table's errors are the rung's.
 A model meets the targets when every cloud's converged relMSE and lowest FLIP are
 within them (not their means); the default is the smallest model that does.
 --explicit-bounces renders every RPNN image with that many explicit bounces
@@ -60,6 +67,7 @@ BENCH_SEED_OFFSET = 500_000  # beyond every validation shard seed as well
 REFERENCE_SEED = 10_000
 NOISE_SEED = 20_000  # the path-traced image that adds reference-like noise (flip_noise_free)
 CLOUD_ALPHA = 0.01  # reference alpha above it: the cloud's pixels; below it: its thin halo
+RESOLVED_FRACTION = 0.25  # errors below this fraction of the reference's noise are not resolved
 
 
 def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float, samples: int) -> dict:
@@ -156,11 +164,23 @@ def halo_brightness(image: np.ndarray, reference: np.ndarray) -> float:
     return float(image[..., :3][halo].sum()) / expected if expected > 0 else math.nan
 
 
-def _pt_time_for(error: float, pt_rows: list[dict]) -> float:
-    """Time for the path tracer to reach `error`, from relMSE x time ~ constant (the
-    mean of its two highest rungs)."""
-    efficiency = np.mean([r["relmse"] * r["seconds"] for r in pt_rows[-2:]])
+def _pt_time_for(error: float, pt_rows: list[dict], reference_noise: float = 0.0) -> float:
+    """Time for the path tracer to reach relMSE `error` against a noise-free reference,
+    from (relMSE - the reference's noise) x time ~ constant (the mean of its two highest
+    rungs)."""
+    efficiency = np.mean([(r["relmse"] - reference_noise) * r["seconds"] for r in pt_rows[-2:]])
     return float(efficiency / error)
+
+
+def error_without_reference_noise(relmse: float, reference_noise: float) -> tuple[float, bool]:
+    """An image's relMSE against the noise-free image, from its relMSE against a noisy
+    reference (the two add: the image's own error and the reference's noise), and
+    whether it is resolved. An error below RESOLVED_FRACTION of the reference's noise
+    cannot be told from that noise's estimate, so it is held there: the speed-up then
+    computed from it is a lower bound."""
+    floor = RESOLVED_FRACTION * reference_noise
+    error = relmse - reference_noise
+    return (error, True) if error >= floor else (floor, False)
 
 
 def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_bounces: int) -> dict:
@@ -170,17 +190,25 @@ def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_b
     summary = {"relmse_target": RELMSE_TARGET, "flip_target": FLIP_TARGET, "explicit_bounces": explicit_bounces,
                "clouds": clouds, "models": []}
     for model_name in names:
-        finals, speedups, denoised, best_flips, best_noise_free = [], [], [], [], []
+        finals, speedups, measured_speedups, denoised, best_flips, best_noise_free = [], [], [], [], [], []
+        resolved = True
         for index in range(len(clouds)):
             name = f"validation_{index}"
-            ladder_rows = [r for r in rows if r["scene"] == name and r["model"] == model_name]
-            final = converged_rung(ladder_rows, "relmse")
+            noise = clouds[index]["reference_noise_relmse"]
+            ladder_rows = [dict(r, relmse_without_reference_noise=error_without_reference_noise(r["relmse"], noise)[0])
+                           for r in rows if r["scene"] == name and r["model"] == model_name]
+            # Converged: where the error against the noise-free image stops falling.
+            final = converged_rung(ladder_rows, "relmse_without_reference_noise")
             best_flips.append(min(ladder_rows, key=lambda r: r["flip"]))
             best_noise_free.append(min(r["flip_noise_free"] for r in ladder_rows))
             pt_rows = [r for r in rows if r["scene"] == name and r["label"] == "path tracer"]
             finals.append(final)
-            speedups.append(_pt_time_for(final["relmse"], pt_rows) / final["seconds"])
-            denoised.append(max(final["relmse"] - clouds[index]["reference_noise_relmse"], 0.0))
+            error, resolved_here = error_without_reference_noise(final["relmse"], noise)
+            resolved = resolved and resolved_here
+            speedups.append(_pt_time_for(error, pt_rows, noise) / final["seconds"])
+            # The same errors as measured, reference noise and all: what earlier benches reported.
+            measured_speedups.append(_pt_time_for(final["relmse"], pt_rows) / final["seconds"])
+            denoised.append(max(final["relmse"] - noise, 0.0))
         entry = {"model": model_name, "weights": finals[0]["weights"], "spp": finals[0]["spp"],
                  "mean_relmse": float(np.mean([f["relmse"] for f in finals])),
                  "mean_relmse_without_reference_noise": float(np.mean(denoised)),
@@ -196,8 +224,12 @@ def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_b
                  "mean_flip_cloud": float(np.mean([f["flip_cloud"] for f in finals])),
                  "mean_coverage": float(np.mean([f["coverage"] for f in finals])),
                  "mean_seconds": float(np.mean([f["seconds"] for f in finals])),
-                 "speedup_vs_path_tracer_at_equal_error": float(np.exp(np.mean(np.log(speedups))))}
+                 "speedup_vs_path_tracer_at_equal_error": float(np.exp(np.mean(np.log(speedups)))),
+                 "speedup_per_cloud": speedups,
+                 "speedup_is_lower_bound": not resolved,
+                 "speedup_at_equal_measured_error": float(np.exp(np.mean(np.log(measured_speedups))))}
         entry["relmse_per_cloud"] = [f["relmse"] for f in finals]
+        entry["spp_per_cloud"] = [f["spp"] for f in finals]
         # Per cloud, not on average: a model that misses on one validation cloud misses.
         entry["meets_targets"] = (max(entry["relmse_per_cloud"]) <= RELMSE_TARGET
                                   and max(entry["lowest_flip_per_cloud"]) <= FLIP_TARGET)
@@ -295,12 +327,15 @@ def bench_rpnn(args: argparse.Namespace) -> None:
         writer.writerows(rows)
     summary = summarize(rows, clouds, names, args.explicit_bounces)
     (out / "bench_rpnn.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print("\nmodel      weights  spp  relMSE (- ref. noise)  FLIP    cloud: relMSE  FLIP    seconds  speed-up vs PT"
-          "  lowest FLIP (spp)  noise-free ref.")
+    print("\nmodel      weights  spp  relMSE (- ref. noise)  FLIP    cloud: relMSE  FLIP    seconds  speed-up vs PT "
+          "(per cloud)  lowest FLIP (spp)  noise-free ref.")
     for m in summary["models"]:
         print(f"{m['model']:<10} {m['weights']:>7}  {m['spp']:>3}  {m['mean_relmse']:.4g} "
               f"({m['mean_relmse_without_reference_noise']:.2g})  {m['mean_flip']:.4f}  {m['mean_relmse_cloud']:.4g}  "
-              f"{m['mean_flip_cloud']:.4f}  {m['mean_seconds']:7.2f}  {m['speedup_vs_path_tracer_at_equal_error']:.1f}x"
+              f"{m['mean_flip_cloud']:.4f}  {m['mean_seconds']:7.2f}  "
+              f"{'>=' if m['speedup_is_lower_bound'] else ''}{m['speedup_vs_path_tracer_at_equal_error']:.1f}x "
+              f"({' / '.join(f'{v:.0f}' for v in m['speedup_per_cloud'])}; as measured "
+              f"{m['speedup_at_equal_measured_error']:.1f}x)"
               f"  {m['mean_lowest_flip']:.4f} ({m['lowest_flip_spp']})  {m['mean_lowest_flip_noise_free']:.4f}")
     floors = ", ".join(f"{c['scene']} {c['reference_noise_flip']:.4f}" for c in clouds)
     print(f"FLIP of the references' own noise (estimate): {floors}")
