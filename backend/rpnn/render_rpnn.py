@@ -20,8 +20,9 @@ streams), exactly the paper's estimator.
 Explicit bounces (`explicit_bounces` = n > 0): the network is queried n
 phase-sampled, delta-tracked scatterings further along the path (at x_{n+1}, seen
 along the ray that reached it, weighted by the albedos on the way), and the
-path-traced term covers scattering orders 1..n+1 (max_bounces = n). This estimates
-the same image: it only moves the orders the network predicts later along the path,
+path-traced term covers scattering orders 1..n+1 (max_bounces = n). Under a black sky
+this estimates the same image (with sky light it adds the sky's orders 2..n+1, which
+n = 0 lacks): it only moves the orders the network predicts later along the path,
 where its error is averaged over many query points instead of repeated at each
 camera-ray collision. The network's bias at thin, rarely trained points (the halo
 around a cloud) and at edges then mostly cancels, at the price of the bounce's
@@ -30,8 +31,9 @@ noise (measured in docs/rpnn.md, "Explicit bounces"); n = 0 is the paper's.
 What a model supports is in its description (`domain`): albedo range, the HG g it
 was trained for, the optical cloud sizes seen in training. Outside that range the
 renderer refuses (phase, albedo) or warns (cloud size, backlit suns); sky light is
-included once scattered but its multiple scattering is not predicted, which the
-renderer reports when the sky is not black.
+path-traced for the explicit orders (once scattered, n + 1 times with n explicit
+bounces) and not predicted beyond them, which the renderer reports when the sky is
+not black.
 
 Out-of-distribution fallback: every descriptor is scored against the model's
 training-descriptor distribution (rpnn.ood). A sample whose descriptor for any sun
@@ -69,8 +71,9 @@ MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
 DIRECT_SAMPLES = 8
 # From this many samples per pixel on, `auto` explicit bounces is 1, below it 0: on the
 # bench's validation clouds one bounce has the lower FLIP on every cloud from 64 spp on
-# and a relMSE within 25% of the paper's estimator's at 128 spp (lower at 256), while
-# below 64 spp its extra noise dominates (docs/rpnn.md, "Explicit bounces").
+# and, with k6-w64 (a probe at 128 spp), a relMSE within 22% of the paper's estimator's
+# (lower at 256), while below 64 spp its extra noise dominates (docs/rpnn.md,
+# "Explicit bounces").
 AUTO_BOUNCE_SAMPLES = 128
 # The default width: the smallest shipped model that meets the accuracy targets in
 # `rpnn bench rpnn`, or, as now, the most accurate by relMSE when none meets them on
@@ -181,8 +184,9 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
                         "(backlit): RPNN errors measured 2-3x those of a side-lit cloud (rpnn bench chart, "
                         "backlit scene); compare with --method path_trace")
     if np.max(scene.sky) > 0.0:
-        warnings.append("sky light scattered more than once inside the cloud is not predicted by the RPNN "
-                        "(only the sun's): the cloud's shadowed side comes out darker than path-traced")
+        warnings.append("sky light scattered more often inside the cloud than the path-traced orders (once, or "
+                        "n + 1 times with --explicit-bounces n) is not predicted by the RPNN (only the sun's): the "
+                        "cloud's shadowed side comes out darker than path-traced")
     return warnings
 
 
@@ -224,7 +228,6 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
         rows_hit, cols_hit = np.nonzero(hit)  # the same row-major order as position[hit]
         points, views = position[hit], direction[hit]
         weight = np.tile(albedo, (len(points), 1))
-        network_samples += len(points)
         if explicit_bounces > 0:
             onward = np.zeros(len(points), dtype=np.bool_)
             points_on, views_on, throughput = np.zeros_like(points), np.zeros_like(points), np.zeros_like(points)
@@ -232,6 +235,7 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
                            explicit_bounces, seed, s, onward, points_on, views_on, throughput)
             rows_hit, cols_hit = rows_hit[onward], cols_hit[onward]
             points, views, weight = points_on[onward], views_on[onward], weight[onward] * throughput[onward]
+        network_samples += len(points)  # the queries: bounces that escaped ask nothing
         scattered, outside = _network_inscattered(scene, model, points, views, chunk, distribution)
         if outside.any():
             index = np.nonzero(outside)[0]

@@ -52,7 +52,16 @@ def test_held_out_descriptors_pass_and_novel_ones_are_flagged():
 
 def test_score_is_the_mahalanobis_distance_plus_the_normalised_projection_residual():
     distribution = load_model(MODELS / "rpnn-k6-w64.safetensors").distribution
-    probe = torch.rand(256, 6, 225, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    generator = torch.Generator().manual_seed(3)
+    far = torch.rand(128, 6 * 225, generator=generator, dtype=torch.float64)
+    # In distribution: training-like spread along the components, a residual of the
+    # training's size, where |centred|^2 - |coordinates|^2 cancels the most.
+    along = (torch.randn(128, distribution.basis.shape[1], generator=generator, dtype=torch.float64)
+             * distribution.variance.double().sqrt()) @ distribution.basis.double().T
+    off = torch.randn(128, 6 * 225, generator=generator, dtype=torch.float64)
+    off *= (distribution.residual_scale.double() / (6 * 225)).sqrt()
+    near = distribution.mean.double() + along + off
+    probe = torch.cat([far, near]).reshape(256, 6, 225)
     centred = probe.reshape(256, -1) - distribution.mean.double()
     basis = distribution.basis.double()
     coordinates = centred @ basis
@@ -84,6 +93,7 @@ def test_fallback_for_every_sample_is_the_path_tracer(tmp_path, explicit_bounces
                            explicit_bounces=explicit_bounces)
     reference = render_path_traced(scene, 512, 2, 256).rgba
     alpha = fallback.rgba[..., 3]
+    assert fallback.fallback_fraction == 1.0  # of the network's queries, however many bounces escaped
     if explicit_bounces == 0:  # every hit fell back
         np.testing.assert_allclose(fallback.fallback, alpha, atol=1e-6)
     else:  # every bounce that collided fell back; in this thick cloud most do
