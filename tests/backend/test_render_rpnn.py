@@ -76,10 +76,12 @@ def test_an_explicit_bounce_moves_the_second_scattering_order_to_the_path_tracer
     assert double > 1.15 * single
     assert rpnn[..., :3].mean() == pytest.approx(double, rel=0.03)
     # A constant prediction adds at most albedo^2 x irradiance x value where the camera
-    # ray collides (the bounce may escape), and nearly that in this thick cloud.
-    constant = render_rpnn(scene, _constant_model(0.1), 64, 1, explicit_bounces=1).rgba
-    added = constant[..., 0] - rpnn[..., 0]
-    bound = 0.99 ** 2 * 3.0 * 0.1 * rpnn[..., 3]
+    # ray collides (the bounce may escape), and nearly that in this thick cloud. One
+    # direct sample per network sample: alpha then counts exactly the network's camera rays.
+    zero = render_rpnn(scene, _constant_model(0.0), 64, 1, direct_samples=1, explicit_bounces=1).rgba
+    constant = render_rpnn(scene, _constant_model(0.1), 64, 1, direct_samples=1, explicit_bounces=1).rgba
+    added = constant[..., 0] - zero[..., 0]
+    bound = 0.99 ** 2 * 3.0 * 0.1 * zero[..., 3]
     assert np.all(added <= bound + 1e-5)
     assert added.sum() > 0.7 * bound.sum()
     with pytest.raises(RpnnError, match="explicit_bounces"):

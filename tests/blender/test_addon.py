@@ -214,6 +214,7 @@ def test_operator_renders_into_the_compositor(tmp_path):
 
 def test_rpnn_method_renders_through_the_operator(tmp_path):
     out = tmp_path / "rpnn.exr"
+    auto_out = tmp_path / "rpnn-auto.exr"
     bounce_out = tmp_path / "rpnn-bounce.exr"
     result = run_blender(RENDER + f"""
         scene, volume = basic_scene({str(tmp_path)!r})
@@ -227,15 +228,18 @@ def test_rpnn_method_renders_through_the_operator(tmp_path):
         image = group.nodes["Image"].image if group else None
         facts = dict(image=image and image.name, type=image and image.type, size=image and list(image.size),
                      channels=image and image.channels)
+        scene.rpnn.explicit_bounces = 1  # ignored while Auto is on (2 samples: auto is 0)
+        auto = attempt(method="RPNN", samples=2, filepath={str(auto_out)!r})
         scene.rpnn.explicit_bounces_auto = False
-        scene.rpnn.explicit_bounces = 1
         bounce = attempt(method="RPNN", samples=2, filepath={str(bounce_out)!r})
-        report(status=status, message=message, bounce=bounce, **facts)
+        report(status=status, message=message, auto=auto, bounce=bounce, **facts)
     """, tmp_path)
     assert result["status"] == ["FINISHED"], result["message"]
-    assert result["bounce"][0] == ["FINISHED"], result["bounce"]
+    assert result["auto"][0] == ["FINISHED"] and result["bounce"][0] == ["FINISHED"], result
     image = read_exr(out)
-    # The setting reaches the backend: same seed, another estimator, another image of the same cloud.
+    # Auto (the default) decides while it is on; off, the count reaches the backend: same
+    # seed, another estimator, another image of the same cloud.
+    np.testing.assert_array_equal(read_exr(auto_out), image)
     bounced = read_exr(bounce_out)
     np.testing.assert_array_equal(bounced[..., 3], image[..., 3])
     assert np.abs(bounced[..., :3] - image[..., :3]).max() > 1e-3
