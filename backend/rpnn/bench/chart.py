@@ -5,7 +5,9 @@ rpnn.bench.scenes): a converged reference by our path tracer (cached in OUT by
 scene content and sample count), then over ladders of samples per pixel our path
 tracer, Cycles (same scene, same machine, same threads) and the RPNN with every
 model (out-of-distribution fallback on) plus the scene's default model (the one `rpnn render` picks) without
-the fallback. Error is relMSE (eps 0.01) and mean HDR-FLIP against the reference.
+the fallback. Every RPNN rung uses the paper's estimator (explicit bounces 0), which
+`rpnn render` uses by default below 128 spp (its top rung renders with one bounce
+there). Error is relMSE (eps 0.01) and mean HDR-FLIP against the reference.
 
 Times: our renders are sampling wall time in a warm process (kernels compiled,
 scene loaded); Cycles' is `bpy.ops.render.render` (scene sync + sampling, no process

@@ -3,8 +3,9 @@
 Two short sequences of a scene (default: the bundled medium cloud): the sun turning
 about the vertical axis, then the camera orbiting the origin, a small step per frame.
 Each frame gets its own seed (independent noise per frame, as with Cycles' animated
-seed). The RPNN renders `--rpnn-samples` per frame; the path tracer gets the sample
-count that takes the same time, calibrated on the first frame.
+seed). The RPNN renders `--rpnn-samples` per frame with the paper's estimator
+(explicit bounces 0, `rpnn render`'s default below 128 spp); the path tracer gets the
+sample count that takes the same time, calibrated on the first frame.
 
 Flicker is measured without a reference by the temporal second difference
 D_t = I_(t-1) - 2 I_t + I_(t+1): for a smooth motion it removes the true change up to
