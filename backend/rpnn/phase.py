@@ -120,6 +120,19 @@ def phase_sample_cos(params, state):
 
 
 @njit(cache=True)
+def phase_sample_direction_from(params, dx, dy, dz, u_cos, u_azimuth, state):
+    """As phase_sample_direction, with the azimuth from the given uniform and, for
+    plain HG, the cosine too (the Draine mixture's rejection step draws from state):
+    for stratified samples, which keep the exact distribution."""
+    if params[3] == 0.0:
+        mu = _sample_hg_cos(params[0], u_cos)
+    else:
+        mu, state = phase_sample_cos(params, state)
+    nx, ny, nz = direction_around(dx, dy, dz, mu, 2.0 * math.pi * u_azimuth)
+    return nx, ny, nz, state
+
+
+@njit(cache=True)
 def phase_sample_direction(params, dx, dy, dz, state):
     """A new direction of propagation after scattering a ray travelling along d."""
     mu, state = phase_sample_cos(params, state)

@@ -231,7 +231,8 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
         if explicit_bounces > 0:
             onward = np.zeros(len(points), dtype=np.bool_)
             points_on, views_on, throughput = np.zeros_like(points), np.zeros_like(points), np.zeros_like(points)
-            scatter_onward(values, majorants, rows, points, views, np.tile(medium.phase, (len(points), 1)),
+            pixels = rows_hit.astype(np.int64) * w + cols_hit  # a pixel's bounces are stratified over its samples
+            scatter_onward(values, majorants, rows, points, views, np.tile(medium.phase, (len(points), 1)), pixels,
                            explicit_bounces, seed, s, onward, points_on, views_on, throughput)
             rows_hit, cols_hit = rows_hit[onward], cols_hit[onward]
             points, views, weight = points_on[onward], views_on[onward], weight[onward] * throughput[onward]

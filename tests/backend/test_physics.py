@@ -149,8 +149,8 @@ def test_scatter_onward_is_a_random_walk_with_exponential_steps(tmp_path, g):
     for bounces in (1, 2):
         hit = np.zeros(n, dtype=np.bool_)
         position, direction, throughput = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-        scatter_onward(values, majorants, rows, points, directions, phases, bounces, 3, 0, hit, position,
-                       direction, throughput)
+        scatter_onward(values, majorants, rows, points, directions, phases, np.arange(n), bounces, 3, 0, hit,
+                       position, direction, throughput)
         assert hit.all()
         np.testing.assert_allclose(throughput, albedo ** bounces, rtol=1e-6)
         np.testing.assert_allclose(np.linalg.norm(direction, axis=1), 1.0, rtol=1e-9)
@@ -165,3 +165,36 @@ def test_scatter_onward_is_a_random_walk_with_exponential_steps(tmp_path, g):
         square = (position ** 2).sum(axis=1)
         assert abs(step.mean() - expected_along) < 4 * step.std() / math.sqrt(n)
         assert abs(square.mean() - expected_square) < 4 * square.std() / math.sqrt(n)
+
+
+def test_scatter_onward_stratifies_the_first_bounce_over_a_pixels_samples(tmp_path):
+    # 64 samples of each of 300 pixels: with the pixel as stratum, a pixel's bounce
+    # directions cover the phase function evenly, so its mean cosine to the incoming
+    # direction scatters far less between pixels than 64 independent directions' would
+    # (a new stratum per sample); both follow HG exactly (mean cosine g). HG's steep
+    # inverse CDF near backscatter keeps the gain at about 4x here.
+    g = 0.857
+    scene = _scene(tmp_path, np.ones((16, 16, 16), np.float32), density=200.0,
+                   phase={"type": "henyey_greenstein", "g": g})
+    values, majorants, rows, _, _ = scene.kernel_arguments()
+    pixels, samples = 300, 64
+    d0 = np.array([1.0, 2.0, 2.0]) / 3.0
+    points, directions = np.zeros((pixels, 3)), np.tile(d0, (pixels, 1))
+    phases = np.tile(scene.media[0].phase, (pixels, 1))
+
+    def mean_cosines(strata_of_sample):
+        cosines = np.zeros((samples, pixels))
+        for k in range(samples):
+            hit = np.zeros(pixels, dtype=np.bool_)
+            position, direction, throughput = np.zeros((pixels, 3)), np.zeros((pixels, 3)), np.zeros((pixels, 3))
+            scatter_onward(values, majorants, rows, points, directions, phases, strata_of_sample(k), 1, 5, k, hit,
+                           position, direction, throughput)
+            assert hit.all()
+            cosines[k] = direction @ d0
+        return cosines
+
+    stratified = mean_cosines(lambda k: np.arange(pixels))
+    independent = mean_cosines(lambda k: np.arange(pixels) + (k + 1) * pixels)
+    for cosines in (stratified, independent):
+        assert cosines.mean() == pytest.approx(g, abs=0.01)
+    assert stratified.mean(axis=0).var() < 0.5 * independent.mean(axis=0).var()  # measured: 0.26x

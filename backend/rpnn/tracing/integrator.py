@@ -24,17 +24,23 @@ from numba import njit, prange
 
 from ..camera import generate_ray
 from ..lights import sample_sun_direction
-from ..phase import phase_eval, phase_sample_direction
+from ..phase import phase_eval, phase_sample_direction, phase_sample_direction_from
 from ..rng import next_uniform, seed_state
 from ..phase import PHASE_PARAMS
 from ..volume.grid import ALBEDO_START, PHASE_START
 from .medium import sample_free_flight, transmittance
 
-# Random streams: separate seeds for image pixels, for L_i query points and for the
-# RPNN renderer's explicit bounces.
+# Random streams: separate seeds for image pixels, for L_i query points, for the
+# RPNN renderer's explicit bounces and for the shifts of its stratified first bounce.
 STREAM_PIXELS = 0
 STREAM_INSCATTER = 1
 STREAM_BOUNCES = 2
+STREAM_STRATA = 3
+# The R2 rank-1 lattice (Roberts 2018): sample k of a stratum sits at frac(k * ALPHA +
+# shift), which spreads any number of consecutive samples evenly over [0, 1)^2.
+_PLASTIC = 1.324717957244746
+R2_ALPHA_1 = 1.0 / _PLASTIC
+R2_ALPHA_2 = 1.0 / (_PLASTIC * _PLASTIC)
 
 
 @njit(cache=True)
@@ -208,16 +214,24 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit
 
 
 @njit(cache=True, parallel=True)
-def scatter_onward(values, majorants, rows, points, directions, phases, bounces, seed, sample,
+def scatter_onward(values, majorants, rows, points, directions, phases, strata, bounces, seed, sample,
                    hit, position, direction, throughput):
     """From points[i] (reached travelling along directions[i], phase row phases[i]),
     `bounces` phase-sampled, delta-tracked scatterings: hit[i] says whether all of
     them collided; position, direction are the last collision and the ray that reached
     it; throughput the product of the albedos at the new vertices. Sample index
     `sample` of point i has its own random stream, so calls per image sample are
-    independent. The RPNN renderer queries the network there instead of at points[i]."""
+    independent. The RPNN renderer queries the network there instead of at points[i].
+
+    The first bounce's direction is stratified over the samples of a stratum (strata[i],
+    the point's pixel): sample k takes the R2 lattice point k with a random shift per
+    stratum (a Cranley-Patterson rotation), so each direction still follows the phase
+    function exactly while a pixel's samples cover it evenly instead of clumping."""
     for i in prange(points.shape[0]):
         state = seed_state(seed, STREAM_BOUNCES * 0x100000000 + i, sample)
+        shift = seed_state(seed, STREAM_STRATA * 0x100000000 + strata[i], 0)
+        shift_1, shift = next_uniform(shift)
+        shift_2, shift = next_uniform(shift)
         x = points[i, 0]
         y = points[i, 1]
         z = points[i, 2]
@@ -229,8 +243,12 @@ def scatter_onward(values, majorants, rows, points, directions, phases, bounces,
         tr_g = 1.0
         tr_b = 1.0
         collided = True
-        for _ in range(bounces):
-            dx, dy, dz, state = phase_sample_direction(phase, dx, dy, dz, state)
+        for bounce in range(bounces):
+            if bounce == 0:
+                dx, dy, dz, state = phase_sample_direction_from(phase, dx, dy, dz, (sample * R2_ALPHA_1 + shift_1) % 1.0,
+                                                                (sample * R2_ALPHA_2 + shift_2) % 1.0, state)
+            else:
+                dx, dy, dz, state = phase_sample_direction(phase, dx, dy, dz, state)
             t, m, state = sample_collision(values, majorants, rows, x, y, z, dx, dy, dz, math.inf, state)
             if m < 0:
                 collided = False
