@@ -71,8 +71,9 @@ MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
 DIRECT_SAMPLES = 8
 # From this many samples per pixel on, `auto` explicit bounces is 1, below it 0: on the
 # bench's validation clouds one bounce has the lower FLIP on every cloud from 64 spp on
-# and, with k6-w64 (a probe at 128 spp), a relMSE within 22% of the paper's estimator's
-# (lower at 256), while below 64 spp its extra noise dominates (docs/rpnn.md,
+# and, with k6-w64 (a probe at 128 spp, independent bounce directions), a relMSE within
+# 22% of the paper's estimator's (lower at 256; the stratified bounce lowers it by
+# another 6-28%), while below 64 spp its extra noise dominates (docs/rpnn.md,
 # "Explicit bounces").
 AUTO_BOUNCE_SAMPLES = 128
 # The default width: the smallest shipped model that meets the accuracy targets in
