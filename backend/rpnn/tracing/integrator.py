@@ -84,6 +84,15 @@ def _direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state
     return r, g, b, state
 
 
+@njit(cache=True, inline="always")
+def _scatter_vertex(rows, m, t, ox, oy, oz, dx, dy, dz, tr_r, tr_g, tr_b):
+    """Move to the collision t along the ray with medium m: the new position, the
+    throughput times that medium's albedo, and its phase parameter row."""
+    row = rows[m]
+    return (ox + t * dx, oy + t * dy, oz + t * dz, tr_r * row[ALBEDO_START], tr_g * row[ALBEDO_START + 1],
+            tr_b * row[ALBEDO_START + 2], row[PHASE_START:PHASE_START + PHASE_PARAMS])
+
+
 @njit(cache=True)
 def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max_bounces, state):
     """Radiance arriving at o from direction -d (propagating along -d), given that
@@ -109,14 +118,7 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
             first = False
         if depth > max_bounces:
             break
-        ox += t * dx
-        oy += t * dy
-        oz += t * dz
-        row = rows[m]
-        tr_r *= row[ALBEDO_START]
-        tr_g *= row[ALBEDO_START + 1]
-        tr_b *= row[ALBEDO_START + 2]
-        phase = row[PHASE_START:PHASE_START + PHASE_PARAMS]
+        ox, oy, oz, tr_r, tr_g, tr_b, phase = _scatter_vertex(rows, m, t, ox, oy, oz, dx, dy, dz, tr_r, tr_g, tr_b)
         if suns.shape[0] > 0:
             sr, sg, sb, state = _direct_sun(values, majorants, rows, suns, phase, ox, oy, oz, dx, dy, dz, state)
             r += tr_r * sr
@@ -253,14 +255,7 @@ def scatter_onward(values, majorants, rows, points, directions, phases, strata, 
             if m < 0:
                 collided = False
                 break
-            x += t * dx
-            y += t * dy
-            z += t * dz
-            row = rows[m]
-            tr_r *= row[ALBEDO_START]
-            tr_g *= row[ALBEDO_START + 1]
-            tr_b *= row[ALBEDO_START + 2]
-            phase = row[PHASE_START:PHASE_START + PHASE_PARAMS]
+            x, y, z, tr_r, tr_g, tr_b, phase = _scatter_vertex(rows, m, t, x, y, z, dx, dy, dz, tr_r, tr_g, tr_b)
         hit[i] = collided
         if collided:
             position[i, 0] = x
