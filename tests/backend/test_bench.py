@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from rpnn.bench.chart import BUNDLED, _speedup
+from rpnn.bench.chart import BUNDLED, _speedup, scene_entry
 from rpnn.bench.common import cached_reference, converged_rung
 from rpnn.bench.rpnn import flip_noise_free, halo_brightness, reference_noise_flip, summarize
 from rpnn.bench.flicker import frame_scene, temporal_noise
@@ -117,6 +117,30 @@ def test_speedup_interpolates_extrapolates_or_bounds():
     assert _speedup(dict(seconds=0.5, relmse=0.0125, flip=0.1), pt, "flip") == {"value": 8.0, "kind": "at least"}
     flat = [dict(seconds=1.0, relmse=0.1, flip=0.3), dict(seconds=4.0, relmse=0.09, flip=0.3)]
     assert _speedup(dict(seconds=0.5, relmse=0.01, flip=0.1), flat, "relmse")["kind"] == "not reached"
+
+
+def test_chart_speedups_are_taken_against_the_noise_free_image():
+    # Path tracer: relMSE x spp = 1, so a 1000-spp reference carries relMSE 0.001 of its own.
+    pt = [dict(scene="s", label="path tracer", spp=10, seconds=1.0, relmse=0.1, flip=0.3),
+          dict(scene="s", label="path tracer", spp=100, seconds=10.0, relmse=0.01, flip=0.2)]
+
+    def rpnn(errors):
+        return [dict(scene="s", label="RPNN m", spp=spp, seconds=0.1 * spp, relmse=e, flip=0.1, fallback_fraction=0.0)
+                for spp, e in zip((1, 2, 4), errors)]
+
+    entry = scene_entry(pt + rpnn((0.004, 0.00325, 0.003)), "s", "m", 1000, {})
+    assert entry["reference_noise_relmse"] == pytest.approx(0.001)
+    # As measured the curve has flattened at 2 spp (0.00325 within 10% of 0.003); without the
+    # reference's noise it is still falling there (0.00225 against 0.002), so 4 spp.
+    measured, noise_free = entry["relmse_as_measured"], entry["relmse"]
+    assert measured["spp"] == 2 and noise_free["spp"] == 4
+    assert noise_free["rpnn"] == pytest.approx(0.002) and noise_free["resolved"]
+    # The path tracer's noise-free error at 100 spp is 0.009: 0.002 takes it 45 s (relMSE x time constant).
+    assert noise_free["speedup_vs_path_tracer"] == {"value": pytest.approx(45.0 / 0.4), "kind": "extrapolated"}
+    assert measured["speedup_vs_path_tracer"]["value"] == pytest.approx(0.1 / 0.00325 / 0.2)
+    # An error below a quarter of the reference's noise cannot be resolved: held there, a lower bound.
+    unresolved = scene_entry(pt + rpnn((0.0011, 0.0011, 0.0011)), "s", "m", 1000, {})["relmse"]
+    assert not unresolved["resolved"] and unresolved["rpnn"] == pytest.approx(0.00025)
 
 
 def test_converged_rung_is_where_more_samples_stop_paying_off():

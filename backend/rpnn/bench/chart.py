@@ -12,8 +12,10 @@ there). Error is relMSE (eps 0.01) and mean HDR-FLIP against the reference.
 Times: our renders are sampling wall time in a warm process (kernels compiled,
 scene loaded); Cycles' is `bpy.ops.render.render` (scene sync + sampling, no process
 start). The reference's own noise is estimated from the path tracer's ladder
-(relMSE x spp is constant for an unbiased renderer) and printed, since it is part of
-every measured error.
+(relMSE x spp is constant for an unbiased renderer) and taken off every method's
+relMSE before the speed-ups are computed, as in `rpnn bench rpnn`: left in, it would
+credit the path tracer with the reference's own error (the figures as measured are
+kept beside them).
 
 Summary per scene and metric: the default RPNN's converged error (the first rung
 within 10% of its lowest: where more samples stop paying off) and the equal-error
@@ -46,7 +48,7 @@ from ..render import render_path_traced
 from ..render_rpnn import MODELS, check_domain, cloud_size_mfp, render_rpnn, select_model
 from ..scene.build import build_render_scene
 from ..scene.format import SceneFile, load_scene_file
-from .common import cached_reference, converged_rung, scene_copy, time_to_reach
+from .common import cached_reference, converged_rung, error_without_reference_noise, scene_copy, time_to_reach
 
 BUNDLED = Path(__file__).resolve().parents[3] / "samples" / "bench"
 REFERENCE_SEED = 10_000
@@ -251,20 +253,32 @@ def resummarize(out: Path) -> None:
 
 def scene_entry(rows: list[dict], scene: str, default: str, reference_samples: int, facts: dict) -> dict:
     """One scene's summary: per metric the default RPNN's converged error, the samples
-    and time it took, and the path tracer's and Cycles' time for that error over it."""
+    and time it took, and the path tracer's and Cycles' time for that error over it;
+    relMSE against the noise-free image (the reference's noise removed from every
+    method's error, as in `rpnn bench rpnn`), with the figures as measured beside it."""
+    noise = float(np.mean([r["relmse"] * r["spp"] for r in rows if r["scene"] == scene
+                           and r["label"] == "path tracer"][-2:])) / reference_samples
+
     def series(label: str) -> list[dict]:
-        return [r for r in rows if r["scene"] == scene and r["label"] == label]
+        return [dict(r, relmse_without_reference_noise=error_without_reference_noise(r["relmse"], noise)[0])
+                for r in rows if r["scene"] == scene and r["label"] == label]
 
     pt_rows, cycles_rows, rpnn_rows = series("path tracer"), series("Cycles"), series(f"RPNN {default}")
-    entry = {"scene": scene, "default_model": default, **facts,
-             "reference_noise_relmse": float(np.mean([r["relmse"] * r["spp"] for r in pt_rows[-2:]]))
-             / reference_samples,
+    entry = {"scene": scene, "default_model": default, **facts, "reference_noise_relmse": noise,
              "fallback_fraction": rpnn_rows[-1]["fallback_fraction"]}
-    for metric in ("relmse", "flip"):
+
+    def at_equal(metric: str) -> dict:
         at = converged_rung(rpnn_rows, metric)
-        entry[metric] = {"rpnn": at[metric], "spp": at["spp"], "seconds": at["seconds"],
-                         "speedup_vs_path_tracer": _speedup(at, pt_rows, metric),
-                         "speedup_vs_cycles": _speedup(at, cycles_rows, metric) if cycles_rows else None}
+        return {"rpnn": at[metric], "spp": at["spp"], "seconds": at["seconds"],
+                "speedup_vs_path_tracer": _speedup(at, pt_rows, metric),
+                "speedup_vs_cycles": _speedup(at, cycles_rows, metric) if cycles_rows else None}
+
+    entry["relmse"] = at_equal("relmse_without_reference_noise")
+    # Below RESOLVED_FRACTION of the reference's noise the error is held there: its speed-ups are lower bounds.
+    entry["relmse"]["resolved"] = error_without_reference_noise(
+        next(r["relmse"] for r in rpnn_rows if r["spp"] == entry["relmse"]["spp"]), noise)[1]
+    entry["relmse_as_measured"] = at_equal("relmse")
+    entry["flip"] = at_equal("flip")
     labels = list(dict.fromkeys(r["label"] for r in rows if r["scene"] == scene))
     entry["lowest_error"] = {label: {m: min(r[m] for r in series(label)) for m in ("relmse", "flip")}
                              for label in labels}
@@ -274,28 +288,34 @@ def scene_entry(rows: list[dict], scene: str, default: str, reference_samples: i
 def summary_table(summary: dict) -> str:
     """Markdown: per scene and metric the default RPNN's converged error and the
     equal-error speed-ups there; then every method's lowest error."""
-    def ratio(speedup: dict | None) -> str:
+    def ratio(speedup: dict | None, lower_bound: bool = False) -> str:
         if speedup is None or speedup["value"] is None:
             return "—" if speedup is None else "n/r"
         value = speedup["value"]
         text = f"{value:.0f}×" if value >= 10 else f"{value:.1f}×"
-        return {"interpolated": text, "extrapolated": "~" + text, "at least": "≥ " + text}[speedup["kind"]]
+        kind = "at least" if lower_bound and speedup["kind"] == "interpolated" else speedup["kind"]
+        return {"interpolated": text, "extrapolated": "~" + text, "at least": "≥ " + text}[kind]
 
-    lines = ["| scene | RPNN model | fallback | relMSE (spp, s) | speed-up vs PT / Cycles | FLIP (spp, s) | "
-             "speed-up vs PT / Cycles | reference noise (relMSE) |",
+    def pair(m: dict, lower_bound: bool = False) -> str:
+        return f"{ratio(m['speedup_vs_path_tracer'], lower_bound)} / {ratio(m['speedup_vs_cycles'], lower_bound)}"
+
+    lines = ["| scene | RPNN model | fallback | relMSE − reference noise (spp, s) | speed-up vs PT / Cycles "
+             "(as measured) | FLIP (spp, s) | speed-up vs PT / Cycles | reference noise (relMSE) |",
              "|---|---|---:|---|---|---|---|---:|"]
     for s in summary["scenes"]:
-        cells = []
-        for metric, digits in (("relmse", 4), ("flip", 3)):
-            m = s[metric]
-            cells.append(f"{m['rpnn']:.{digits}f} ({m['spp']}, {m['seconds']:.1f} s) | "
-                         f"{ratio(m['speedup_vs_path_tracer'])} / {ratio(m['speedup_vs_cycles'])}")
-        lines.append(f"| {s['scene']} | {s['default_model']} | {s['fallback_fraction']:.1%} | {cells[0]} | "
-                     f"{cells[1]} | {s['reference_noise_relmse']:.1g} |")
+        e, measured, f = s["relmse"], s["relmse_as_measured"], s["flip"]
+        lines.append(f"| {s['scene']} | {s['default_model']} | {s['fallback_fraction']:.1%} | "
+                     f"{'≤ ' if not e['resolved'] else ''}{e['rpnn']:.4f} ({e['spp']}, {e['seconds']:.1f} s) | "
+                     f"{pair(e, not e['resolved'])} ({pair(measured)}) | "
+                     f"{f['rpnn']:.3f} ({f['spp']}, {f['seconds']:.1f} s) | {pair(f)} | "
+                     f"{s['reference_noise_relmse']:.1g} |")
     labels = list(dict.fromkeys(label for s in summary["scenes"] for label in s["lowest_error"]))
-    lines += ["", "Speed-ups: interpolated along the other method's ladder; ~ extrapolated from its last "
+    lines += ["", "relMSE against the noise-free image: the reference's noise (estimated from the path "
+              "tracer's ladder) taken off every method's error; in brackets the speed-ups at the errors as "
+              "measured. Speed-ups: interpolated along the other method's ladder; ~ extrapolated from its last "
               "rung with relMSE x time constant; ≥ a lower bound (its longest run had not reached the RPNN's "
-              "FLIP); n/r not reached (its curve had flattened).", "", "Lowest relMSE / FLIP on the ladder: the RPNN's error floor where its curve flattens; the "
+              "FLIP, or the RPNN's error is below a quarter of the reference's noise, ≤, and held there); "
+              "n/r not reached (its curve had flattened).", "", "Lowest relMSE / FLIP on the ladder (as measured): the RPNN's error floor where its curve flattens; the "
               "unbiased path tracer and Cycles keep falling with time, so theirs is only where the ladder "
               "stopped.", "",
               "| method | " + " | ".join(s["scene"] for s in summary["scenes"]) + " |",

@@ -1,5 +1,5 @@
 """Helpers shared by the benchmarks: scene copies at another resolution, equal-error
-times, converged references cached on disk."""
+times, errors with a reference's noise removed, converged references cached on disk."""
 
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ import numpy as np
 from ..atomic import atomic_path
 from ..image_io import read_exr, to_srgb8, write_exr, write_png
 from ..render import RenderResult
+
+RESOLVED_FRACTION = 0.25  # errors below this fraction of the reference's noise are not resolved
 
 
 def time_to_reach(error: float, times: np.ndarray, errors: np.ndarray) -> float:
@@ -32,6 +34,17 @@ def time_to_reach(error: float, times: np.ndarray, errors: np.ndarray) -> float:
         i = int(np.searchsorted(log_e, target)) - 1
     slope = (log_t[i + 1] - log_t[i]) / (log_e[i + 1] - log_e[i])
     return float(math.exp(log_t[i] + slope * (target - log_e[i])))
+
+
+def error_without_reference_noise(relmse: float, reference_noise: float) -> tuple[float, bool]:
+    """An image's relMSE against the noise-free image, from its relMSE against a noisy
+    reference (the two add: the image's own error and the reference's noise), and
+    whether it is resolved. An error below RESOLVED_FRACTION of the reference's noise
+    cannot be told from that noise's estimate, so it is held there: the speed-up then
+    computed from it is a lower bound."""
+    floor = RESOLVED_FRACTION * reference_noise
+    error = relmse - reference_noise
+    return (error, True) if error >= floor else (floor, False)
 
 
 def scene_copy(scene_path: Path, width: int | None, folder: Path, name: str = "scene.json") -> Path:

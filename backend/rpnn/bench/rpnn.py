@@ -59,7 +59,7 @@ from ..scene.build import build_render_scene
 from ..scene.format import parse_scene
 from ..volume.procedural import CloudShape, cumulus
 from ..volume.vdb import write_float_grid
-from .common import cached_reference, converged_rung
+from .common import cached_reference, converged_rung, error_without_reference_noise
 
 RELMSE_TARGET = 0.01
 FLIP_TARGET = 0.05
@@ -67,7 +67,6 @@ BENCH_SEED_OFFSET = 500_000  # beyond every validation shard seed as well
 REFERENCE_SEED = 10_000
 NOISE_SEED = 20_000  # the path-traced image that adds reference-like noise (flip_noise_free)
 CLOUD_ALPHA = 0.01  # reference alpha above it: the cloud's pixels; below it: its thin halo
-RESOLVED_FRACTION = 0.25  # errors below this fraction of the reference's noise are not resolved
 
 
 def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float, samples: int) -> dict:
@@ -170,17 +169,6 @@ def _pt_time_for(error: float, pt_rows: list[dict], reference_noise: float = 0.0
     rungs)."""
     efficiency = np.mean([(r["relmse"] - reference_noise) * r["seconds"] for r in pt_rows[-2:]])
     return float(efficiency / error)
-
-
-def error_without_reference_noise(relmse: float, reference_noise: float) -> tuple[float, bool]:
-    """An image's relMSE against the noise-free image, from its relMSE against a noisy
-    reference (the two add: the image's own error and the reference's noise), and
-    whether it is resolved. An error below RESOLVED_FRACTION of the reference's noise
-    cannot be told from that noise's estimate, so it is held there: the speed-up then
-    computed from it is a lower bound."""
-    floor = RESOLVED_FRACTION * reference_noise
-    error = relmse - reference_noise
-    return (error, True) if error >= floor else (floor, False)
 
 
 def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_bounces: int) -> dict:
