@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from rpnn.bench.chart import BUNDLED, _speedup, scene_entry
-from rpnn.bench.common import cached_reference, converged_rung
+from rpnn.bench.chart import BUNDLED, _speedup, scene_entry, summary_table
+from rpnn.bench.common import cached_reference, converged_rung, reference_noise
 from rpnn.bench.rpnn import flip_noise_free, halo_brightness, reference_noise_flip, summarize
 from rpnn.bench.flicker import frame_scene, temporal_noise
 from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
@@ -119,10 +119,16 @@ def test_speedup_interpolates_extrapolates_or_bounds():
     assert _speedup(dict(seconds=0.5, relmse=0.01, flip=0.1), flat, "relmse")["kind"] == "not reached"
 
 
+def test_reference_noise_from_the_path_tracers_ladder():
+    # Against a reference of N spp a rung's relMSE is c/spp + c/N (its noise and the reference's).
+    rows = [dict(spp=spp, relmse=0.5 / spp + 0.5 / 1000) for spp in (10, 100, 1000)]
+    assert reference_noise(rows, 1000) == pytest.approx(0.0005)
+
+
 def test_chart_speedups_are_taken_against_the_noise_free_image():
-    # Path tracer: relMSE x spp = 1, so a 1000-spp reference carries relMSE 0.001 of its own.
-    pt = [dict(scene="s", label="path tracer", spp=10, seconds=1.0, relmse=0.1, flip=0.3),
-          dict(scene="s", label="path tracer", spp=100, seconds=10.0, relmse=0.01, flip=0.2)]
+    # Path tracer: per-sample variance 1 against a 1000-spp reference, which adds relMSE 0.001.
+    pt = [dict(scene="s", label="path tracer", spp=10, seconds=1.0, relmse=0.101, flip=0.3),
+          dict(scene="s", label="path tracer", spp=100, seconds=10.0, relmse=0.011, flip=0.2)]
 
     def rpnn(errors):
         return [dict(scene="s", label="RPNN m", spp=spp, seconds=0.1 * spp, relmse=e, flip=0.1, fallback_fraction=0.0)
@@ -135,12 +141,15 @@ def test_chart_speedups_are_taken_against_the_noise_free_image():
     measured, noise_free = entry["relmse_as_measured"], entry["relmse"]
     assert measured["spp"] == 2 and noise_free["spp"] == 4
     assert noise_free["rpnn"] == pytest.approx(0.002) and noise_free["resolved"]
-    # The path tracer's noise-free error at 100 spp is 0.009: 0.002 takes it 45 s (relMSE x time constant).
-    assert noise_free["speedup_vs_path_tracer"] == {"value": pytest.approx(45.0 / 0.4), "kind": "extrapolated"}
-    assert measured["speedup_vs_path_tracer"]["value"] == pytest.approx(0.1 / 0.00325 / 0.2)
+    # The path tracer's noise-free error at 100 spp is 0.01: 0.002 takes it 50 s (relMSE x time constant).
+    assert noise_free["speedup_vs_path_tracer"] == {"value": pytest.approx(50.0 / 0.4), "kind": "extrapolated"}
+    assert measured["speedup_vs_path_tracer"]["value"] == pytest.approx(0.011 * 10.0 / 0.00325 / 0.2)
+    assert "| 0.0020 (4, 0.4 s) | ~125× / — (~169× / —) |" in summary_table({"scenes": [entry]})
     # An error below a quarter of the reference's noise cannot be resolved: held there, a lower bound.
-    unresolved = scene_entry(pt + rpnn((0.0011, 0.0011, 0.0011)), "s", "m", 1000, {})["relmse"]
-    assert not unresolved["resolved"] and unresolved["rpnn"] == pytest.approx(0.00025)
+    unresolved = scene_entry(pt + rpnn((0.004, 0.0011, 0.0011)), "s", "m", 1000, {})
+    assert unresolved["relmse"]["spp"] == 2 and not unresolved["relmse"]["resolved"]
+    assert unresolved["relmse"]["rpnn"] == pytest.approx(0.00025)
+    assert "| ≤ 0.0002 (2, 0.2 s) | ≥ 2000× / — (~500× / —) |" in summary_table({"scenes": [unresolved]})
 
 
 def test_converged_rung_is_where_more_samples_stop_paying_off():

@@ -12,7 +12,7 @@ there). Error is relMSE (eps 0.01) and mean HDR-FLIP against the reference.
 Times: our renders are sampling wall time in a warm process (kernels compiled,
 scene loaded); Cycles' is `bpy.ops.render.render` (scene sync + sampling, no process
 start). The reference's own noise is estimated from the path tracer's ladder
-(relMSE x spp is constant for an unbiased renderer) and taken off every method's
+(rpnn.bench.common.reference_noise) and taken off every method's
 relMSE before the speed-ups are computed, as in `rpnn bench rpnn`: left in, it would
 credit the path tracer with the reference's own error (the figures as measured are
 kept beside them).
@@ -48,7 +48,8 @@ from ..render import render_path_traced
 from ..render_rpnn import MODELS, check_domain, cloud_size_mfp, render_rpnn, select_model
 from ..scene.build import build_render_scene
 from ..scene.format import SceneFile, load_scene_file
-from .common import cached_reference, converged_rung, error_without_reference_noise, scene_copy, time_to_reach
+from .common import (cached_reference, converged_rung, error_without_reference_noise, reference_noise, scene_copy,
+                     time_to_reach)
 
 BUNDLED = Path(__file__).resolve().parents[3] / "samples" / "bench"
 REFERENCE_SEED = 10_000
@@ -256,8 +257,8 @@ def scene_entry(rows: list[dict], scene: str, default: str, reference_samples: i
     and time it took, and the path tracer's and Cycles' time for that error over it;
     relMSE against the noise-free image (the reference's noise removed from every
     method's error, as in `rpnn bench rpnn`), with the figures as measured beside it."""
-    noise = float(np.mean([r["relmse"] * r["spp"] for r in rows if r["scene"] == scene
-                           and r["label"] == "path tracer"][-2:])) / reference_samples
+    noise = reference_noise([r for r in rows if r["scene"] == scene and r["label"] == "path tracer"][-2:],
+                            reference_samples)
 
     def series(label: str) -> list[dict]:
         return [dict(r, relmse_without_reference_noise=error_without_reference_noise(r["relmse"], noise)[0])
@@ -293,7 +294,7 @@ def summary_table(summary: dict) -> str:
             return "—" if speedup is None else "n/r"
         value = speedup["value"]
         text = f"{value:.0f}×" if value >= 10 else f"{value:.1f}×"
-        kind = "at least" if lower_bound and speedup["kind"] == "interpolated" else speedup["kind"]
+        kind = "at least" if lower_bound and speedup["kind"] in ("interpolated", "extrapolated") else speedup["kind"]
         return {"interpolated": text, "extrapolated": "~" + text, "at least": "≥ " + text}[kind]
 
     def pair(m: dict, lower_bound: bool = False) -> str:

@@ -36,6 +36,15 @@ def time_to_reach(error: float, times: np.ndarray, errors: np.ndarray) -> float:
     return float(math.exp(log_t[i] + slope * (target - log_e[i])))
 
 
+def reference_noise(pt_rows: list[dict], reference_samples: int) -> float:
+    """The relMSE a path-traced reference of `reference_samples` spp adds to every error
+    measured against it, from path-tracer rungs measured against it: a rung's relMSE
+    is c / spp (its own noise) + c / reference_samples (the reference's), with c the
+    per-sample variance both share, so c = relMSE x spp x N / (N + spp)."""
+    n = reference_samples
+    return float(np.mean([r["relmse"] * r["spp"] * n / (n + r["spp"]) for r in pt_rows])) / n
+
+
 def error_without_reference_noise(relmse: float, reference_noise: float) -> tuple[float, bool]:
     """An image's relMSE against the noise-free image, from its relMSE against a noisy
     reference (the two add: the image's own error and the reference's noise), and

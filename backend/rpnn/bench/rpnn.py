@@ -59,7 +59,7 @@ from ..scene.build import build_render_scene
 from ..scene.format import parse_scene
 from ..volume.procedural import CloudShape, cumulus
 from ..volume.vdb import write_float_grid
-from .common import cached_reference, converged_rung, error_without_reference_noise
+from .common import cached_reference, converged_rung, error_without_reference_noise, reference_noise
 
 RELMSE_TARGET = 0.01
 FLIP_TARGET = 0.05
@@ -163,11 +163,11 @@ def halo_brightness(image: np.ndarray, reference: np.ndarray) -> float:
     return float(image[..., :3][halo].sum()) / expected if expected > 0 else math.nan
 
 
-def _pt_time_for(error: float, pt_rows: list[dict], reference_noise: float = 0.0) -> float:
+def _pt_time_for(error: float, pt_rows: list[dict], noise: float = 0.0) -> float:
     """Time for the path tracer to reach relMSE `error` against a noise-free reference,
     from (relMSE - the reference's noise) x time ~ constant (the mean of its two highest
     rungs)."""
-    efficiency = np.mean([(r["relmse"] - reference_noise) * r["seconds"] for r in pt_rows[-2:]])
+    efficiency = np.mean([(r["relmse"] - noise) * r["seconds"] for r in pt_rows[-2:]])
     return float(efficiency / error)
 
 
@@ -280,10 +280,9 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                 rows.append(dict(scene=name, label="path tracer", model="", weights=0, spp=spp,
                                  seconds=result.seconds, **errors(result.rgba)))
             path_traced = result.rgba  # the ladder's top rung
-            # The reference is itself noisy: relMSE x spp of the path tracer over the
-            # reference's samples is its expected contribution to every measured relMSE.
+            # The reference is itself noisy: its expected contribution to every measured relMSE.
             pt_rows = rows[-len(pt_ladder):]
-            reference_noise = float(np.mean([r["relmse"] * r["spp"] for r in pt_rows])) / args.reference_samples
+            noise = reference_noise(pt_rows, args.reference_samples)
             best_rpnn = (math.inf, None)  # (FLIP, image) of the best top-rung RPNN image
             for (path, model), model_name in zip(loaded, names):
                 check_domain(model, scene_file, scene)
@@ -303,7 +302,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                 write_png(out / f"{name}_{model_name}.png", to_srgb8(result.rgba[..., :3]))
                 best_rpnn = min(best_rpnn, (rows[-1]["flip"], result.rgba), key=lambda b: b[0])
             clouds.append({"scene": name, "reference_samples": args.reference_samples,
-                           "reference_noise_relmse": reference_noise, "reference_noise_flip":
+                           "reference_noise_relmse": noise, "reference_noise_flip":
                            reference_noise_flip(best_rpnn[1], path_traced, pt_ladder[-1], reference,
                                                 args.reference_samples)})
             print(f"  FLIP of the reference's own noise (estimate): {clouds[-1]['reference_noise_flip']:.4f}",
