@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from numba import njit, prange, typed
+from numba import njit, prange
 
 from .frame import orthonormal_basis
 from .tracing.medium import density_at
@@ -156,7 +156,7 @@ def compute_descriptor(medium: Medium, points: torch.Tensor, view: torch.Tensor,
     out = torch.empty((points.shape[0], config.levels, POINTS_PER_LEVEL), dtype=torch.float32, device=device)
     gamma = torch.arccos((view * toward_light).sum(dim=-1).clamp(-1.0, 1.0)).to(torch.float32)
     if not (device.type != "cpu" if use_torch is None else use_torch):
-        _descriptor_kernel(typed.List([level.numpy() for level in pyramid]), np.array(levels, dtype=np.int64),
+        _descriptor_kernel(tuple(level.numpy() for level in pyramid), np.array(levels, dtype=np.int64),
                            np.array(spacings), world_to_array.numpy(), points.numpy(), view.numpy(),
                            toward_light.numpy(), out.numpy())
         return Descriptor(out, gamma)

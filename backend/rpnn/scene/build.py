@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from numba import typed
 
 from ..camera import Camera
 from ..lights import pack_suns
@@ -62,8 +61,11 @@ class RenderScene:
 
     def kernel_arguments(self) -> tuple:
         """(values, majorants, rows, suns, sky) as the numba kernels take them."""
-        values = typed.List([m.values.cpu().numpy() for m in self.media])
-        majorants = typed.List([m.majorant.cpu().numpy() for m in self.media])
+        # Tuples, not numba typed Lists: a typed List's getitem increments a shared
+        # reference count atomically, which on the tracer's per-segment lookups cost more
+        # than the tracking itself and made two threads slower than one.
+        values = tuple(m.values.cpu().numpy() for m in self.media)
+        majorants = tuple(m.majorant.cpu().numpy() for m in self.media)
         rows = np.array([m.packed() for m in self.media]).reshape(len(self.media), -1)
         return values, majorants, rows, self.suns, np.asarray(self.sky, dtype=np.float64)
 
