@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Regenerate the training data and retrain the five shipped RPNN models (`make models`).
-# About an hour on a 2-core CPU: ~37 min of data, then ~15 min of training, two models at
+# About an hour on a 2-core CPU: ~37 min of data, then ~30 min of training, two models at
 # a time on one core each. Resumable: data shards and training checkpoints already in WORK
 # are kept, so after an interruption run it again. Finished models replace those in INSTALL.
 #
 # Settings come from the environment (the defaults are what the shipped models used):
 #   RPNN        the CLI                      WORK      data and checkpoints (out/models)
 #   INSTALL     where models go              SHARDS / VALIDATION_SHARDS   clouds
+#   POINTS / VALIDATION_POINTS               L_i targets per cloud
 #   TRAIN_PATHS / VALIDATION_PATHS           path-traced samples per L_i target
 #   DATAGEN_ARGS, TRAIN_ARGS                 extra options (the tests make tiny models)
 #   LADDER      "levels:width:epochs ..."    JOBS      trainings at once
@@ -15,20 +16,23 @@ set -euo pipefail
 RPNN=${RPNN:-.venv/bin/rpnn}
 WORK=${WORK:-out/models}
 INSTALL=${INSTALL:-samples/models}
-SHARDS=${SHARDS:-1200}
+SHARDS=${SHARDS:-7200}
 VALIDATION_SHARDS=${VALIDATION_SHARDS:-24}
+POINTS=${POINTS:-128}
+VALIDATION_POINTS=${VALIDATION_POINTS:-256}
 TRAIN_PATHS=${TRAIN_PATHS:-512}
 VALIDATION_PATHS=${VALIDATION_PATHS:-512}
 DATAGEN_ARGS=${DATAGEN_ARGS:-}
 TRAIN_ARGS=${TRAIN_ARGS:-}
-LADDER=${LADDER:-"7:128:40 5:64:30 6:64:30 7:32:40 7:64:40"}  # the longest first
+LADDER=${LADDER:-"7:128:30 5:64:30 6:64:30 7:32:30 7:64:30"}  # the longest first
 JOBS=${JOBS:-2}
 
 # shellcheck disable=SC2086  # the *_ARGS variables are option lists
-"$RPNN" datagen "$WORK/data/train" --split train --shards "$SHARDS" --paths-per-point "$TRAIN_PATHS" $DATAGEN_ARGS
+"$RPNN" datagen "$WORK/data/train" --split train --shards "$SHARDS" --points-per-shard "$POINTS" \
+    --paths-per-point "$TRAIN_PATHS" $DATAGEN_ARGS
 # shellcheck disable=SC2086
 "$RPNN" datagen "$WORK/data/validation" --split validation --shards "$VALIDATION_SHARDS" \
-    --paths-per-point "$VALIDATION_PATHS" $DATAGEN_ARGS
+    --points-per-shard "$VALIDATION_POINTS" --paths-per-point "$VALIDATION_PATHS" $DATAGEN_ARGS
 
 mkdir -p "$INSTALL"
 cp "$WORK/data/train/datagen.json" "$INSTALL/datagen.json"

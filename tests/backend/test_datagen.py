@@ -165,8 +165,8 @@ def test_the_documented_training_command_builds_installable_models(tmp_path):
     """samples/models/train.sh (`make models`) end to end, with tiny data and networks."""
     repo = Path(__file__).resolve().parents[2]
     env = {**os.environ, "RPNN": str(Path(sys.executable).with_name("rpnn")), "WORK": str(tmp_path / "work"),
-           "INSTALL": str(tmp_path / "models"), "SHARDS": "2", "VALIDATION_SHARDS": "1",
-           "TRAIN_PATHS": "8", "VALIDATION_PATHS": "16", "DATAGEN_ARGS": "--points-per-shard 16 --resolution 24",
+           "INSTALL": str(tmp_path / "models"), "SHARDS": "2", "VALIDATION_SHARDS": "1", "POINTS": "16",
+           "VALIDATION_POINTS": "8", "TRAIN_PATHS": "8", "VALIDATION_PATHS": "16", "DATAGEN_ARGS": "--resolution 24",
            "TRAIN_ARGS": "--batch 8", "LADDER": "2:8:1 3:4:2 2:4:1"}  # three models, two at a time
     run = subprocess.run(["bash", str(repo / "samples/models/train.sh")], env=env, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
@@ -175,8 +175,10 @@ def test_the_documented_training_command_builds_installable_models(tmp_path):
         assert (model.network.config.levels, model.network.config.width) == (levels, width)
         assert "validation" in (tmp_path / "models" / f"{name}.train.log").read_text()
     installed_datagen = json.loads((tmp_path / "models" / "datagen.json").read_text())
-    assert (installed_datagen["resolution"], installed_datagen["paths_per_point"]) == (24, 8)
-    assert json.loads((tmp_path / "work/data/validation/datagen.json").read_text())["paths_per_point"] == 16
+    assert (installed_datagen["resolution"], installed_datagen["paths_per_point"],
+            installed_datagen["points_per_shard"]) == (24, 8, 16)
+    validation_datagen = json.loads((tmp_path / "work/data/validation/datagen.json").read_text())
+    assert (validation_datagen["paths_per_point"], validation_datagen["points_per_shard"]) == (16, 8)
     # A failing `rpnn train` stops the script before anything is installed, though its
     # output goes through a pipe and an older model sits in WORK: here the trainer
     # refuses to resume a checkpoint with other settings.
