@@ -182,7 +182,7 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
                         "(rpnn bench chart, box scene); compare with --method path_trace")
     if scene.camera is not None and backlit_suns(scene):
         warnings.append(f"the sun is within {BACKLIT_DEGREES:.0f} degrees of the view axis behind the cloud "
-                        "(backlit): RPNN errors measured 4x those of a side-lit cloud (rpnn bench chart, "
+                        "(backlit): RPNN errors measured 3x those of a side-lit cloud (rpnn bench chart, "
                         "backlit scene); compare with --method path_trace")
     if np.max(scene.sky) > 0.0:
         warnings.append("sky light scattered more often inside the cloud than the path-traced orders (once, or "
