@@ -2,6 +2,7 @@
 
 import math
 
+import numba
 import numpy as np
 import pytest
 
@@ -10,6 +11,7 @@ from rpnn.image_io import read_exr, write_exr
 from rpnn.render import render_path_traced
 from rpnn.scene.build import build_render_scene, object_space_density_factor
 from rpnn.scene.format import load_scene_file
+from rpnn.tracing import integrator
 from scenes import box_matrix, perspective_camera, scene_dict, write_grid, write_scene
 
 
@@ -29,6 +31,30 @@ def test_same_seed_same_image_whatever_the_batching(scene):
     c = render_path_traced(scene, 6, 6, 32).rgba
     np.testing.assert_array_equal(a, b)
     assert np.abs(a - c).max() > 1e-3
+
+
+def test_same_seed_same_image_whatever_the_thread_count(scene):
+    previous = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = render_path_traced(scene, 4, 5, 32).rgba
+        numba.set_num_threads(2)
+        two = render_path_traced(scene, 4, 5, 32).rgba
+    finally:
+        numba.set_num_threads(previous)
+    np.testing.assert_array_equal(one, two)
+
+
+def test_parallel_kernels_hand_out_work_in_chunks():
+    # A path's cost depends on where it goes: with numba's default static split the
+    # thread holding the cloud's rows does most of the work (measured 1.2x on two threads).
+    probe = integrator._dynamically_scheduled(7)(numba.get_parallel_chunksize)
+    assert probe() == 7
+    assert numba.get_parallel_chunksize() == 0  # restored after the call
+    for kernel in (integrator.render_samples, integrator.inscattered_samples, integrator.camera_collisions,
+                   integrator.scatter_onward):
+        assert kernel.chunk in (integrator.PIXELS_PER_CHUNK, integrator.POINTS_PER_CHUNK), kernel.__name__
+        assert kernel.__wrapped__.targetoptions.get("parallel"), kernel.__name__
 
 
 def test_a_render_continued_from_its_first_samples_equals_the_full_render(scene):
