@@ -57,6 +57,16 @@ def test_parallel_kernels_hand_out_work_in_chunks():
         assert kernel.__wrapped__.targetoptions.get("parallel"), kernel.__name__
 
 
+@pytest.mark.parametrize("n", [1, 2, 97, 1000, 12288, 16384, 2 * 7919])
+def test_spread_order_visits_every_pixel_once_and_splits_the_image_evenly(n):
+    order = np.arange(n) * integrator.spread_stride(n) % n
+    np.testing.assert_array_equal(np.sort(order), np.arange(n))
+    if n >= 1000:  # a static split over 2 or 8 threads gives each about half of the top rows
+        for threads in (2, 8):
+            for part in np.array_split(order, threads):
+                assert abs(np.mean(part < n // 2) - 0.5) < 0.03
+
+
 def test_a_render_continued_from_its_first_samples_equals_the_full_render(scene):
     first = render_path_traced(scene, 2, 5, 32)
     continued = render_path_traced(scene, 6, 5, 32, previous=(first.rgba, 2))

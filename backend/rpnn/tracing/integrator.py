@@ -42,11 +42,15 @@ STREAM_STRATA = 3
 _PLASTIC = 1.324717957244746
 R2_ALPHA_1 = 1.0 / _PLASTIC
 R2_ALPHA_2 = 1.0 / (_PLASTIC * _PLASTIC)
-# The parallel kernels hand out work in small chunks (dynamic scheduling). A path's
-# cost depends on where it goes, and numba's default static split gives each thread
-# one contiguous block of pixels, so the thread whose rows held most of the cloud did
-# most of the work: two threads were only 1.2x faster than one. Points carry many
-# paths each, so they go one at a time.
+# Load balance of the parallel kernels. A path's cost depends on where it goes, and
+# numba's default is a static split, one contiguous block of pixels per thread, so the
+# thread whose rows held most of the cloud did most of the work (two threads 1.2-1.3x
+# one). Two remedies, because which one works depends on numba's threading layer
+# (which one a process gets depends on whether a library loaded earlier brought TBB):
+# iterations are handed out in small chunks (dynamic scheduling: honoured by the TBB
+# layer, not by OpenMP or workqueue), and the kernels visit their pixels or points in a
+# spread order (`spread_stride`), so that even a static split gives each thread a
+# sample of the whole image. Points carry many paths each, so they go one at a time.
 PIXELS_PER_CHUNK = 16
 POINTS_PER_CHUNK = 1
 
@@ -62,6 +66,16 @@ def _dynamically_scheduled(chunk: int):
         run.chunk = chunk
         return run
     return wrap
+
+
+@njit(cache=True)
+def spread_stride(n):
+    """A stride coprime to n near n / golden ratio: iteration k visits item k * stride % n,
+    which visits every item once and spreads any run of consecutive k over all of them."""
+    stride = max(1, int(n * 0.6180339887498949))
+    while math.gcd(stride, n) != 1:
+        stride += 1
+    return stride
 
 
 @njit(cache=True)
@@ -170,7 +184,10 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
     RGB radiance and alpha = 1 - transmittance along the camera ray (one binary
     estimate per sample: did the camera ray collide)."""
     height, width, _ = accum.shape
-    for pixel in prange(height * width):
+    n = height * width
+    stride = spread_stride(n)
+    for k in prange(n):
+        pixel = k * stride % n
         py = pixel // width
         px = pixel - py * width
         for s in range(first_sample, last_sample):
@@ -195,7 +212,10 @@ def inscattered_samples(values, majorants, rows, point_suns, sky, points, direct
     indices first_sample[i] onward) into sums[i] and their squares into sums_sq[i].
     `phases[i]` is the phase parameter row at the point and `point_suns[i]` (S, 7)
     the suns lighting it (training data gives every point its own light)."""
-    for i in prange(points.shape[0]):
+    n = points.shape[0]
+    stride = spread_stride(n)
+    for k in prange(n):
+        i = k * stride % n
         suns = point_suns[i]
         x = points[i, 0]
         y = points[i, 1]
@@ -221,7 +241,10 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit
     every pixel (hit, position, direction), with the random streams of
     `render_samples`: the points where the RPNN renderer queries the network."""
     height, width = hit.shape
-    for pixel in prange(height * width):
+    n = height * width
+    stride = spread_stride(n)
+    for k in prange(n):
+        pixel = k * stride % n
         py = pixel // width
         px = pixel - py * width
         state = seed_state(seed, STREAM_PIXELS * 0x100000000 + pixel, sample)
@@ -254,7 +277,10 @@ def scatter_onward(values, majorants, rows, points, directions, phases, strata, 
     the point's pixel): sample k takes the R2 lattice point k with a random shift per
     stratum (a Cranley-Patterson rotation), so each direction still follows the phase
     function exactly while a pixel's samples cover it evenly instead of clumping."""
-    for i in prange(points.shape[0]):
+    n = points.shape[0]
+    stride = spread_stride(n)
+    for k in prange(n):
+        i = k * stride % n
         state = seed_state(seed, STREAM_BOUNCES * 0x100000000 + i, sample)
         shift = seed_state(seed, STREAM_STRATA * 0x100000000 + strata[i], 0)
         shift_1, shift = next_uniform(shift)
