@@ -22,6 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from ..commands import set_threads
@@ -70,12 +71,13 @@ def bench_pt(args: argparse.Namespace) -> None:
         ref_ours, t_ref_ours, _ = ours(args.reference_samples, 1000)
         ref_cycles, t_ref_cycles = cycles(args.reference_samples, 1000)
         reference = 0.5 * (ref_ours + ref_cycles)
-        write_exr(out / "reference.exr", reference)
-        write_png(out / "reference.png", to_srgb8(reference[..., :3]))
+        write_exr(out / "pt_reference.exr", reference)
+        write_png(out / "pt_reference.png", to_srgb8(reference[..., :3]))
         agreement = relmse(ref_ours, ref_cycles)
         rows = []
         for spp in ladder:
             image, seconds, pps = ours(spp, 1)
+            top_image = image
             rows.append(dict(renderer="ours", spp=spp, seconds=seconds, paths_per_second=pps,
                              relmse=relmse(image, reference), flip=hdr_flip(image, reference)))
             image, seconds = cycles(spp, 1)
@@ -84,6 +86,19 @@ def bench_pt(args: argparse.Namespace) -> None:
                              relmse=relmse(image, reference), flip=hdr_flip(image, reference)))
             print(f"  {spp:5d} spp  ours {rows[-2]['seconds']:7.2f} s relMSE {rows[-2]['relmse']:.4g}   "
                   f"cycles {rows[-1]['seconds']:7.2f} s relMSE {rows[-1]['relmse']:.4g}", flush=True)
+        threads = numba.get_num_threads()
+        thread_scaling = None
+        if threads > 1:
+            # Our top rung again on one thread: the same image, so only the time differs.
+            numba.set_num_threads(1)
+            one_thread_image, one_thread_seconds, _ = ours(ladder[-1], 1)
+            numba.set_num_threads(threads)
+            top_seconds = rows[-2]["seconds"]
+            thread_scaling = one_thread_seconds / top_seconds
+            if not np.array_equal(one_thread_image, top_image):
+                raise RuntimeError("the path tracer's image changed with the thread count: it must not")
+            print(f"  thread scaling at {ladder[-1]} spp: 1 thread {one_thread_seconds:.2f} s, {threads} threads "
+                  f"{top_seconds:.2f} s: {thread_scaling:.2f}x (images identical)", flush=True)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     with open(out / "bench_pt.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -121,6 +136,8 @@ def bench_pt(args: argparse.Namespace) -> None:
         "ratio_at_most_samples": ratios[-1],
         "asymptotic_ratio_without_startup": asymptotic,
         "ours_paths_per_second": float(np.median([r["paths_per_second"] for r in mine])),
+        "ours_threads": threads,
+        "ours_speedup_over_one_thread": thread_scaling,
         "cycles_paths_per_second": float(np.median([r["paths_per_second"] for r in theirs])),
         "reference_agreement_relmse": agreement,
         "reference_seconds": {"ours": t_ref_ours, "cycles": t_ref_cycles},
