@@ -9,6 +9,7 @@ import torch
 from rpnn.errors import RpnnError
 from rpnn.tracing.medium import density_at
 from rpnn.volume.grid import MAJORANT_CELL, Medium, build_mip_pyramid, majorant_grid, trilinear
+from rpnn.volume.procedural import cumulus, random_cloud_shape
 from rpnn.volume.vdb import read_float_grid, write_float_grid
 
 
@@ -93,3 +94,17 @@ def test_world_bounds_cover_trilinear_support():
     np.testing.assert_allclose(lo, [4.5, -0.5, -0.5])
     np.testing.assert_allclose(hi, [7.0, 2.0, 2.0])
     assert math.isclose(medium.packed()[0], 2.0)
+
+
+def test_procedural_cloud_is_reproducible_and_leaves_torch_threads_alone():
+    previous = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        shape = random_cloud_shape(np.random.default_rng(3), 24)
+        first = cumulus(shape, seed=11)
+        assert torch.get_num_threads() == 2
+        np.testing.assert_array_equal(first, cumulus(shape, seed=11))
+        assert first.dtype == np.float32 and 0.0 <= first.min() and first.max() <= 1.0 and first.max() > 0.5
+        assert not first[[0, -1]].any() and not first[:, [0, -1]].any() and not first[:, :, [0, -1]].any()
+    finally:
+        torch.set_num_threads(previous)

@@ -42,6 +42,18 @@ def fractal_noise(resolution: int, octaves: int, rng: np.random.Generator) -> to
 
 def cumulus(shape: CloudShape, seed: int) -> np.ndarray:
     """A float32 density grid in [0, 1] of shape (resolution,)*3."""
+    # On one torch thread: with two, torch.sqrt (2.13, CPU) now and then returned the
+    # second thread's half of the grid off by up to 2e-5 on its first call in a process
+    # (4 processes in 60), so a cloud depended on being the first one a process made.
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _cumulus(shape, seed)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _cumulus(shape: CloudShape, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     n = shape.resolution
     axis = torch.linspace(-1.0, 1.0, n)
