@@ -15,15 +15,15 @@ validation use disjoint cloud seeds.
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable
 
 import numpy as np
 import torch
+from numba import njit
 from safetensors.torch import load_file, save_file
 
 from .atomic import atomic_path
@@ -70,30 +70,72 @@ def _cloud(config: DatagenConfig, rng: np.random.Generator) -> Medium:
                   size_mfp / extent, np.full(3, config.albedo), henyey_greenstein(config.phase_g))
 
 
+_RAYS_PER_BATCH = 1024
+
+
+def _draw_rays(rng: np.random.Generator, n: int, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The random numbers of n rays, drawn ray by ray in a fixed order (the generator's
+    state after n rays must not depend on how they are batched): unit directions, radial
+    offsets in the entry disc, and (cos, sin) of the offsets' angles."""
+    directions = np.empty((n, 3))
+    radial = np.empty(n)
+    angle = np.empty((n, 2))
+    for k in range(n):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        directions[k] = d
+        radial[k] = radius * math.sqrt(rng.uniform())
+        phi = rng.uniform(0, 2 * math.pi)
+        angle[k] = math.cos(phi), math.sin(phi)
+    return directions, radial, angle
+
+
+@njit(cache=True)
+def _first_collisions(values, majorants, rows, origins, directions, seed, first_attempt):
+    """Distance to each ray's first collision and whether there is one; ray k uses the
+    random stream of attempt first_attempt + k."""
+    n = origins.shape[0]
+    distance = np.empty(n)
+    hit = np.empty(n, dtype=np.bool_)
+    for k in range(n):
+        t, medium, _ = sample_collision(values, majorants, rows, origins[k, 0], origins[k, 1], origins[k, 2],
+                                        directions[k, 0], directions[k, 1], directions[k, 2], math.inf,
+                                        seed_state(seed, 7, first_attempt + k))
+        distance[k] = t
+        hit[k] = medium >= 0
+    return distance, hit
+
+
 def _sample_points(scene: RenderScene, count: int, rng: np.random.Generator, seed: int,
-                   attempts: Iterator[int]) -> tuple[np.ndarray, np.ndarray] | None:
+                   first_attempt: int) -> tuple[np.ndarray, np.ndarray] | None:
     """Free-flight points along random rays entering the cloud's bounding sphere, or None
-    when fewer than one ray in 200 hits the cloud. `attempts` numbers the rays' random
-    streams, shared across the clouds drawn for one shard."""
+    when fewer than one ray in 200 hits the cloud. Ray k is attempt first_attempt + k
+    (its random stream); a cloud that returns None used 200 * count attempts.
+
+    Rays are traced in batches; the generator is left exactly where drawing them one by
+    one up to the count-th hit would leave it, so the shards do not depend on the batch."""
     values, majorants, rows, _, _ = scene.kernel_arguments()
     lo, hi = scene.media[0].world_bounds()
     center = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo))
+    budget = 200 * count
     points, directions = [], []
-    for attempt in itertools.islice(attempts, 200 * count):
-        d = rng.normal(size=3)
-        d /= np.linalg.norm(d)
-        u, v = np.linalg.svd(d[None, :])[2][1:]  # two unit vectors perpendicular to d
-        r = radius * math.sqrt(rng.uniform())
-        phi = rng.uniform(0, 2 * math.pi)
-        origin = center - 1.01 * radius * d + r * (math.cos(phi) * u + math.sin(phi) * v)
-        t, hit, _ = sample_collision(values, majorants, rows, *origin, *d, math.inf,
-                                     np.uint64(seed_state(seed, 7, attempt)))
-        if hit >= 0:
-            points.append(origin + t * d)
-            directions.append(d)
-            if len(points) == count:
-                return np.array(points), np.array(directions)
+    found = 0
+    for start in range(0, budget, _RAYS_PER_BATCH):
+        n = min(_RAYS_PER_BATCH, budget - start)
+        state = rng.bit_generator.state
+        d, radial, angle = _draw_rays(rng, n, radius)
+        u, v = np.moveaxis(np.linalg.svd(d[:, None, :])[2][:, 1:], 1, 0)  # unit vectors perpendicular to d
+        origins = center - 1.01 * radius * d + radial[:, None] * (angle[:, :1] * u + angle[:, 1:] * v)
+        distance, hit = _first_collisions(values, majorants, rows, origins, d, seed, first_attempt + start)
+        hits = np.flatnonzero(hit)[: count - found]
+        points.append(origins[hits] + distance[hits, None] * d[hits])
+        directions.append(d[hits])
+        found += len(hits)
+        if found == count:
+            rng.bit_generator.state = state
+            _draw_rays(rng, int(hits[-1]) + 1, radius)
+            return np.concatenate(points), np.concatenate(directions)
     return None
 
 
@@ -108,13 +150,14 @@ def generate_shard(config: DatagenConfig, split: str, index: int) -> dict[str, t
     # A random shape can leave the grid nearly empty (its blobs spread out of it; one of the
     # first 2400 training shards): draw another from the same generator, so other shards
     # stay as they were.
-    attempts = itertools.count(1)
+    first_attempt = 1
     for _ in range(MAX_CLOUD_DRAWS):
         medium = _cloud(config, rng)
         scene = RenderScene([medium], np.zeros((0, 7)), np.zeros(3), camera=None)
-        sampled = _sample_points(scene, config.points_per_shard, rng, seed, attempts)
+        sampled = _sample_points(scene, config.points_per_shard, rng, seed, first_attempt)
         if sampled is not None:
             break
+        first_attempt += 200 * config.points_per_shard
     else:
         raise RuntimeError(f"{split} shard {index}: {MAX_CLOUD_DRAWS} random clouds in a row were almost empty")
     points, view = sampled
