@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerate the training data and retrain the five shipped RPNN models (`make models`).
-# About an hour on a 2-core CPU: ~36 min of data, then ~28 min of training, two models at
+# About an hour on a 2-core CPU: ~27 min of data, then ~28 min of training, two models at
 # a time on one core each. Resumable: data shards and training checkpoints already in WORK
 # are kept, so after an interruption run it again. Finished models replace those in INSTALL.
 #
