@@ -45,18 +45,6 @@ def test_same_seed_same_image_whatever_the_thread_count(scene):
     np.testing.assert_array_equal(one, two)
 
 
-def test_parallel_kernels_hand_out_work_in_chunks():
-    # A path's cost depends on where it goes: with numba's default static split the
-    # thread holding the cloud's rows does most of the work (measured 1.2x on two threads).
-    probe = integrator._dynamically_scheduled(7)(numba.get_parallel_chunksize)
-    assert probe() == 7
-    assert numba.get_parallel_chunksize() == 0  # restored after the call
-    for kernel in (integrator.render_samples, integrator.inscattered_samples, integrator.camera_collisions,
-                   integrator.scatter_onward):
-        assert kernel.chunk in (integrator.PIXELS_PER_CHUNK, integrator.POINTS_PER_CHUNK), kernel.__name__
-        assert kernel.__wrapped__.targetoptions.get("parallel"), kernel.__name__
-
-
 @pytest.mark.parametrize("n", [1, 2, 97, 1000, 12288, 16384, 2 * 7919])
 def test_spread_order_visits_every_pixel_once_and_splits_the_image_evenly(n):
     order = np.arange(n) * integrator.spread_stride(n) % n

@@ -18,10 +18,9 @@ uncollided sunlight at x removed: the path after x, without next-event estimatio
 at x itself. The full estimate at a collision is albedo * (direct sun + L_i).
 """
 
-import functools
 import math
 
-from numba import njit, parallel_chunksize, prange
+from numba import njit, prange
 
 from ..camera import generate_ray
 from ..lights import sample_sun_direction
@@ -43,29 +42,11 @@ _PLASTIC = 1.324717957244746
 R2_ALPHA_1 = 1.0 / _PLASTIC
 R2_ALPHA_2 = 1.0 / (_PLASTIC * _PLASTIC)
 # Load balance of the parallel kernels. A path's cost depends on where it goes, and
-# numba's default is a static split, one contiguous block of pixels per thread, so the
-# thread whose rows held most of the cloud did most of the work (two threads 1.2-1.3x
-# one). Two remedies, because which one works depends on numba's threading layer
-# (which one a process gets depends on whether a library loaded earlier brought TBB):
-# iterations are handed out in small chunks (dynamic scheduling: honoured by the TBB
-# layer, not by OpenMP or workqueue), and the kernels visit their pixels or points in a
-# spread order (`spread_stride`), so that even a static split gives each thread a
-# sample of the whole image. Points carry many paths each, so they go one at a time.
-PIXELS_PER_CHUNK = 16
-POINTS_PER_CHUNK = 1
-
-
-def _dynamically_scheduled(chunk: int):
-    """Run a parallel kernel with prange iterations handed out `chunk` at a time. Set
-    from Python around the call: numba cannot cache a kernel that sets it inside."""
-    def wrap(kernel):
-        @functools.wraps(kernel)
-        def run(*args):
-            with parallel_chunksize(chunk):
-                return kernel(*args)
-        run.chunk = chunk
-        return run
-    return wrap
+# numba splits a prange statically (one contiguous block per thread under the OpenMP
+# and workqueue layers), so the thread whose rows held most of the cloud did most of
+# the work (two threads 1.2-1.3x one). The kernels visit their pixels or points in a
+# spread order instead (`spread_stride`): any contiguous block is then a sample of the
+# whole image, whichever threading layer a process gets.
 
 
 @njit(cache=True)
@@ -176,7 +157,6 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
     return r, g, b, collided_first, state
 
 
-@_dynamically_scheduled(PIXELS_PER_CHUNK)
 @njit(cache=True, parallel=True)
 def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample,
                    max_bounces, accum):
@@ -204,7 +184,6 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
                 accum[py, px, 3] += 1.0
 
 
-@_dynamically_scheduled(POINTS_PER_CHUNK)
 @njit(cache=True, parallel=True)
 def inscattered_samples(values, majorants, rows, point_suns, sky, points, directions, phases, counts,
                         seed, first_sample, max_bounces, sums, sums_sq):
@@ -234,7 +213,6 @@ def inscattered_samples(values, majorants, rows, point_suns, sky, points, direct
             sums_sq[i, 2] += b * b
 
 
-@_dynamically_scheduled(PIXELS_PER_CHUNK)
 @njit(cache=True, parallel=True)
 def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit, position, direction):
     """The first real collision along the camera ray of sample index `sample` of
@@ -262,7 +240,6 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit
             direction[py, px, 2] = dz
 
 
-@_dynamically_scheduled(PIXELS_PER_CHUNK)
 @njit(cache=True, parallel=True)
 def scatter_onward(values, majorants, rows, points, directions, phases, strata, bounces, seed, sample,
                    hit, position, direction, throughput):
