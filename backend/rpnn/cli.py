@@ -57,8 +57,10 @@ def _parser() -> argparse.ArgumentParser:
                         help="RPNN: path-traced L_i paths for each sample whose descriptor is outside the model's "
                              "training distribution (0: no fallback)")
     render.add_argument("--direct-samples", type=_positive_int, default=8,
-                        help="RPNN: single-scattering samples per network sample (cheap; they carry the direct "
-                             "sun's noise)")
+                        help="RPNN: path-traced samples of the direct sun (and the explicit bounces) per network "
+                             "sample (with explicit bounces: where the cloud partly covers a pixel; 4x that where it "
+                             "barely does, the thin halo; half where it is opaque); 1: the paper's estimator, one "
+                             "shared collision")
     render.add_argument("--explicit-bounces", type=_bounces, default="auto",
                         help="RPNN: scatterings path-traced before the network takes over (0: the paper's estimator, "
                              "smoothest at low sample counts; 1: the network queried one bounce later, less biased, "

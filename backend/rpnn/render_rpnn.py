@@ -7,8 +7,10 @@ they are estimated with different sample counts:
 
 - direct sun + sky: the path tracer's own estimator cut after the first scatter
   vertex (max_bounces = 0: ratio-tracked shadow ray to every sun, and the sky seen
-  directly or after one scattering), `direct_samples` per network sample. These
-  paths cost a few percent of a network query and carry most of the remaining
+  directly or after one scattering), `direct_samples` per network sample (with
+  explicit bounces more in pixels the cloud barely covers and fewer in opaque ones:
+  `direct_sample_counts`).
+  These paths cost a few percent of a network query and carry most of the remaining
   noise, so splitting them off makes the image converge much faster per second;
 - multiple scattering: per network sample a delta-tracked collision x and the
   network's L_i(x) per sun (L_i is linear in irradiance; each sun gets its own
@@ -76,9 +78,25 @@ DIRECT_SAMPLES = 8
 # another 6-28%), while below 64 spp its extra noise dominates (docs/rpnn.md,
 # "Explicit bounces").
 AUTO_BOUNCE_SAMPLES = 128
+# Path-traced samples per pixel follow where their noise shows (measured on the
+# `rpnn bench rpnn` clouds, docs/rpnn.md "Direct samples per pixel"): pixels the cloud
+# barely covers (its thin halo, half of those frames) collide on few camera rays, so
+# their path-traced orders, most of their light, are sparse hits and the noisiest part
+# of the image in FLIP, while their rays are cheap (most cross thin density without a
+# collision or a shadow ray): they get THIN_PIXEL_BOOST times `direct_samples`. In
+# opaque pixels the network's term carries the noise FLIP sees and every ray pays for
+# shadow rays: they get half. A pilot pass classifies the pixels: THIN_PILOT_SAMPLES
+# camera rays each, none collided: thin; all collided: opaque. Its rays have sample
+# indices from PILOT_FIRST_SAMPLE on, which no image uses, so the counts are
+# independent of the image's samples and every pixel's estimate stays unbiased. Only
+# with explicit bounces: the paper's estimator keeps one count everywhere (there the
+# network's bias dominates the halo, and its measurements are unchanged).
+THIN_PILOT_SAMPLES = 16
+THIN_PIXEL_BOOST = 4
+PILOT_FIRST_SAMPLE = 1 << 40
 # The default width: the smallest shipped model that meets the accuracy targets in
-# `rpnn bench rpnn`, or, as now, the most accurate by relMSE when none meets them on
-# every validation cloud; see samples/models/README.md.
+# `rpnn bench rpnn` (the most accurate by relMSE if none did): k6-w64 with one
+# explicit bounce, what final renders use; see samples/models/README.md.
 DEFAULT_WIDTH = 64
 
 
@@ -191,16 +209,46 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
     return warnings
 
 
+def pilot_collisions(scene: RenderScene, seed: int, pilot_samples: int = THIN_PILOT_SAMPLES) -> np.ndarray:
+    """(H, W) int64: how many of each pixel's `pilot_samples` pilot camera rays collided
+    (sample indices from PILOT_FIRST_SAMPLE on, independent of every image sample)."""
+    camera = scene.camera
+    hit = np.zeros((camera.height, camera.width), dtype=np.bool_)
+    position = np.zeros((camera.height, camera.width, 3))
+    direction = np.zeros_like(position)
+    collided = np.zeros(hit.shape, dtype=np.int64)
+    for k in range(pilot_samples):
+        camera_collisions(*scene.kernel_arguments(), camera.packed(), seed, PILOT_FIRST_SAMPLE + k, hit, position,
+                          direction)
+        collided += hit
+    return collided
+
+
+def direct_sample_counts(scene: RenderScene, seed: int, direct_samples: int, adaptive: bool = True) -> np.ndarray:
+    """(H, W) int64: each pixel's path-traced samples per network sample. Adaptive
+    (and direct_samples > 1; 1 is the paper's estimator, one shared collision):
+    `direct_samples` where the pilot's rays partly collided, THIN_PIXEL_BOOST times
+    that where none did, half (at least 1) where all did; else direct_samples
+    everywhere."""
+    counts = np.full((scene.camera.height, scene.camera.width), direct_samples, dtype=np.int64)
+    if adaptive and direct_samples > 1:
+        collided = pilot_collisions(scene, seed)
+        counts[collided == 0] = direct_samples * THIN_PIXEL_BOOST
+        counts[collided == THIN_PILOT_SAMPLES] = max(1, direct_samples // 2)
+    return counts
+
+
 def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, progress: Progress | None = None,
                 chunk: int = 8192, fallback_paths: int = 4, direct_samples: int = DIRECT_SAMPLES,
-                explicit_bounces: int = 0) -> RenderResult:
-    """RPNN render with `samples` network samples per pixel and `direct_samples` times
-    as many path-traced samples of the first `explicit_bounces` + 1 scattering orders
-    (see the module docstring); the network predicts the rest, queried
-    `explicit_bounces` phase-sampled scatterings after the camera ray's collision
-    (0: at the collision, the paper's estimator). `fallback_paths` = 0 turns the
-    out-of-distribution fallback off (it is off anyway for a model without a
-    descriptor distribution)."""
+                explicit_bounces: int = 0, adaptive_direct: bool = True) -> RenderResult:
+    """RPNN render with `samples` network samples per pixel and about `direct_samples`
+    times as many path-traced samples of the first `explicit_bounces` + 1 scattering
+    orders (see the module docstring; with explicit bounces per pixel as
+    `direct_sample_counts` decides unless `adaptive_direct` is False, else exactly that
+    many everywhere); the network predicts the rest, queried `explicit_bounces`
+    phase-sampled scatterings after the camera ray's collision (0: at the collision,
+    the paper's estimator). `fallback_paths` = 0 turns the out-of-distribution
+    fallback off (it is off anyway for a model without a descriptor distribution)."""
     if explicit_bounces < 0:
         raise RpnnError(f"explicit_bounces is {explicit_bounces}", "use 0 (the paper's estimator) or more")
     camera = scene.camera
@@ -218,12 +266,12 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     fell_back = np.zeros((h, w))
     network_samples = 0
     started = time.perf_counter()
+    counts = direct_sample_counts(scene, seed, direct_samples, adaptive_direct and explicit_bounces > 0)
     distribution = model.distribution if fallback_paths > 0 else None
     max_bounces = int(model.domain.get("max_bounces", 256))
     for s in range(samples):
         # Scattering orders 1..explicit_bounces + 1 and the sky: the path tracer cut there.
-        render_samples(*args, cam, seed, s * direct_samples, (s + 1) * direct_samples, explicit_bounces,
-                       path_traced)
+        render_samples(*args, cam, seed, s, s + 1, counts, explicit_bounces, path_traced)
         hit[:] = False
         camera_collisions(*args, cam, seed, s, hit, position, direction)
         rows_hit, cols_hit = np.nonzero(hit)  # the same row-major order as position[hit]
@@ -251,9 +299,9 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
         if progress is not None:
             progress(s + 1, samples)
     seconds = time.perf_counter() - started
-    rgba = path_traced / (samples * direct_samples)
+    rgba = path_traced / (samples * counts[..., None])
     rgba[..., :3] += predicted_sum / samples
-    return RenderResult(rgba.astype(np.float32), seconds, samples * direct_samples * w * h,
+    return RenderResult(rgba.astype(np.float32), seconds, samples * int(counts.sum()),
                         fallback=(fell_back / samples).astype(np.float32),
                         fallback_fraction=float(fell_back.sum()) / network_samples if network_samples else 0.0)
 

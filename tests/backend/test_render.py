@@ -55,6 +55,20 @@ def test_spread_order_visits_every_pixel_once_and_splits_the_image_evenly(n):
                 assert abs(np.mean(part < n // 2) - 0.5) < 0.03
 
 
+def test_a_per_pixel_multiplier_takes_that_pixels_consecutive_sample_indices(scene):
+    # Pass [s, s + 1) with multiplier m traces samples [s m, (s + 1) m) of that pixel:
+    # the RPNN renderer's per-pixel counts reuse the path tracer's streams, never a sample twice.
+    args, cam = scene.kernel_arguments(), scene.camera.packed()
+    multiplier = (np.arange(16 * 16).reshape(16, 16) % 3 + 1).astype(np.int64)
+    varied = np.zeros((16, 16, 4))
+    integrator.render_samples(*args, cam, 5, 2, 3, multiplier, 32, varied)
+    for m in (1, 2, 3):
+        uniform = np.zeros((16, 16, 4))
+        integrator.render_samples(*args, cam, 5, 2 * m, 3 * m, np.ones_like(multiplier), 32, uniform)
+        np.testing.assert_array_equal(varied[multiplier == m], uniform[multiplier == m])
+    assert varied[..., 3].max() > 1.0  # a pixel with several samples in the pass counted them all
+
+
 def test_a_render_continued_from_its_first_samples_equals_the_full_render(scene):
     first = render_path_traced(scene, 2, 5, 32)
     continued = render_path_traced(scene, 6, 5, 32, previous=(first.rgba, 2))

@@ -158,11 +158,13 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
 
 
 @njit(cache=True, parallel=True)
-def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample,
+def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, multiplier,
                    max_bounces, accum):
-    """Add samples [first_sample, last_sample) of every pixel into accum (H, W, 4):
-    RGB radiance and alpha = 1 - transmittance along the camera ray (one binary
-    estimate per sample: did the camera ray collide)."""
+    """Add samples [first_sample, last_sample) x multiplier[y, x] of every pixel into
+    accum (H, W, 4): RGB radiance and alpha = 1 - transmittance along the camera ray
+    (one binary estimate per sample: did the camera ray collide). The multiplier
+    (H, W) gives some pixels more samples per pass (all ones: the same count for
+    every pixel); the caller divides by each pixel's own count."""
     height, width, _ = accum.shape
     n = height * width
     stride = spread_stride(n)
@@ -170,7 +172,8 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
         pixel = k * stride % n
         py = pixel // width
         px = pixel - py * width
-        for s in range(first_sample, last_sample):
+        times = multiplier[py, px]
+        for s in range(first_sample * times, last_sample * times):
             state = seed_state(seed, STREAM_PIXELS * 0x100000000 + pixel, s)
             u, state = next_uniform(state)
             v, state = next_uniform(state)
