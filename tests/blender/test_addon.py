@@ -238,10 +238,12 @@ def test_rpnn_method_renders_through_the_operator(tmp_path):
     assert result["auto"][0] == ["FINISHED"] and result["bounce"][0] == ["FINISHED"], result
     image = read_exr(out)
     # Auto (the default) decides while it is on; off, the count reaches the backend: same
-    # seed, another estimator, another image of the same cloud.
+    # seed, another estimator (with its own path-traced samples per pixel), another image
+    # of the same cloud.
     np.testing.assert_array_equal(read_exr(auto_out), image)
     bounced = read_exr(bounce_out)
-    np.testing.assert_array_equal(bounced[..., 3], image[..., 3])
+    assert abs(bounced[..., 3].mean() - image[..., 3].mean()) < 0.03
+    assert np.corrcoef(bounced[..., 3].ravel(), image[..., 3].ravel())[0, 1] > 0.9
     assert np.abs(bounced[..., :3] - image[..., :3]).max() > 1e-3
     # The EXR's extra 'fallback' channel must not turn it into a multilayer image for Blender.
     assert result["image"] == "RPNN Render" and result["type"] == "IMAGE" and result["channels"] == 4
