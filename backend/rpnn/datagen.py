@@ -24,6 +24,7 @@ from typing import Callable
 import numpy as np
 import torch
 from numba import njit
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from .atomic import atomic_path
@@ -212,12 +213,25 @@ def generate(folder: Path, split: str, shards: int, config: DatagenConfig,
 
 
 def load_shards(folder: Path, levels: int | None = None) -> dict[str, torch.Tensor]:
-    """All shards of a folder concatenated; `levels` keeps the finest levels only."""
+    """All shards of a folder concatenated; `levels` keeps the finest levels only.
+    Filled shard by shard into tensors of the final size: concatenating whole shards
+    held every level twice at its peak (above 16 GB for 14 400 shards)."""
     paths = sorted(Path(folder).glob("shard_*.safetensors"))
     if not paths:
         raise FileNotFoundError(f"no training shards in '{folder}': run `rpnn datagen` first")
-    parts = [load_file(str(p)) for p in paths]
-    data = {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
-    if levels is not None:
-        data["densities"] = data["densities"][:, :levels]
+    first = load_file(str(paths[0]))
+    sizes = []
+    for path in paths:
+        with safe_open(str(path), framework="pt") as f:
+            sizes.append(f.get_slice("densities").get_shape()[0])
+
+    def trimmed(key: str, tensor: torch.Tensor) -> torch.Tensor:
+        return tensor[:, :levels] if key == "densities" and levels is not None else tensor
+
+    data = {k: torch.empty((sum(sizes), *trimmed(k, v).shape[1:]), dtype=v.dtype) for k, v in first.items()}
+    start = 0
+    for path, size in zip(paths, sizes):
+        for k, v in load_file(str(path)).items():
+            data[k][start:start + size] = trimmed(k, v)
+        start += size
     return data
