@@ -217,9 +217,9 @@ def pilot_collisions(scene: RenderScene, seed: int, pilot_samples: int = THIN_PI
     position = np.zeros((camera.height, camera.width, 3))
     direction = np.zeros_like(position)
     collided = np.zeros(hit.shape, dtype=np.int64)
+    args, cam = scene.kernel_arguments(), camera.packed()
     for k in range(pilot_samples):
-        camera_collisions(*scene.kernel_arguments(), camera.packed(), seed, PILOT_FIRST_SAMPLE + k, hit, position,
-                          direction)
+        camera_collisions(*args, cam, seed, PILOT_FIRST_SAMPLE + k, hit, position, direction)
         collided += hit
     return collided
 
