@@ -9,7 +9,7 @@ import torch
 from rpnn.cli import main
 from rpnn.image_io import read_channel, read_exr
 from rpnn.model_io import load_model, save_model
-from rpnn.ood import fit_distribution
+from rpnn.ood import SCORE_BLOCK, fit_distribution
 from rpnn.render import render_path_traced
 from rpnn.render_rpnn import MODELS, load_for_scene, render_rpnn
 from rpnn.scene.build import build_render_scene
@@ -53,16 +53,17 @@ def test_held_out_descriptors_pass_and_novel_ones_are_flagged():
 def test_score_is_the_mahalanobis_distance_plus_the_normalised_projection_residual():
     distribution = load_model(MODELS / "rpnn-k6-w64.safetensors").distribution
     generator = torch.Generator().manual_seed(3)
-    far = torch.rand(128, 6 * 225, generator=generator, dtype=torch.float64)
+    n = SCORE_BLOCK + 150  # scores are computed in blocks: cross two block boundaries
+    far = torch.rand(n, 6 * 225, generator=generator, dtype=torch.float64)
     # In distribution: training-like spread along the components, a residual of the
     # training's size, where |centred|^2 - |coordinates|^2 cancels the most.
-    along = (torch.randn(128, distribution.basis.shape[1], generator=generator, dtype=torch.float64)
+    along = (torch.randn(n, distribution.basis.shape[1], generator=generator, dtype=torch.float64)
              * distribution.variance.double().sqrt()) @ distribution.basis.double().T
-    off = torch.randn(128, 6 * 225, generator=generator, dtype=torch.float64)
+    off = torch.randn(n, 6 * 225, generator=generator, dtype=torch.float64)
     off *= (distribution.residual_scale.double() / (6 * 225)).sqrt()
     near = distribution.mean.double() + along + off
-    probe = torch.cat([far, near]).reshape(256, 6, 225)
-    centred = probe.reshape(256, -1) - distribution.mean.double()
+    probe = torch.cat([far, near]).reshape(2 * n, 6, 225)
+    centred = probe.reshape(2 * n, -1) - distribution.mean.double()
     basis = distribution.basis.double()
     coordinates = centred @ basis
     residual = centred - coordinates @ basis.T
