@@ -263,6 +263,29 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     assert _rpnn_errors(out / "bench_rpnn.csv") != first
 
 
+@pytest.mark.parametrize("slow_pass", [0, 1])
+def test_bench_rpnn_times_the_path_tracer_before_and_after_and_keeps_the_faster(tmp_path, monkeypatch, slow_pass):
+    import rpnn.bench.rpnn as bench
+
+    render = bench.render_path_traced
+    calls: dict[tuple[int, int], int] = {}
+
+    def timed(scene, samples, seed, *args, **kwargs):
+        result = render(scene, samples, seed, *args, **kwargs)
+        seen = calls[samples, seed] = calls.get((samples, seed), 0) + 1
+        result.seconds = 100.0 if seen - 1 == slow_pass else 1.0  # one pass in a slow spell
+        return result
+
+    monkeypatch.setattr(bench, "render_path_traced", timed)
+    out = tmp_path / "rpnn"
+    assert main(["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
+                 "--resolution", "12", "--reference-samples", "16", "--ladder", "1", "--pt-ladder", "2,4",
+                 "--threads", "2", "--out", str(out)]) == 0
+    assert calls[2, 0] == calls[4, 0] == 2
+    with open(out / "bench_rpnn.csv", newline="") as f:
+        assert [float(r["seconds"]) for r in csv.DictReader(f) if not r["model"]] == [1.0, 1.0]
+
+
 def _rpnn_errors(path):
     with open(path, newline="") as f:
         return [row["relmse"] for row in csv.DictReader(f) if row["model"]]

@@ -11,7 +11,8 @@ image: a relMSE against the reference is the image's own error plus the referenc
 noise (reference_noise_relmse, estimated from the path tracer's ladder), and near the
 reference's noise that sum would credit the path tracer with the reference's own
 error. Converged is the first rung within 10% of the lowest such error; the path
-tracer's is interpolated as proportional to 1/time from its own ladder. An RPNN error
+tracer's is interpolated as proportional to 1/time from its own ladder, each of its
+rungs timed twice (before and after the RPNN images) and the faster time kept. An RPNN error
 below a quarter of the reference's noise is not resolved: it is held there, and the
 speed-up is then a lower bound (speedup_is_lower_bound). speedup_at_equal_measured_error
 compares the same rung at the errors as measured (benches before 2026-12-15 reported
@@ -301,6 +302,12 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                           f"{r['relmse_cloud']:.4g} FLIP {r['flip_cloud']:.4f}", flush=True)
                 write_png(out / f"{name}_{model_name}.png", to_srgb8(result.rgba[..., :3]))
                 best_rpnn = min(best_rpnn, (rows[-1]["flip"], result.rgba), key=lambda b: b[0])
+            # The path tracer's ladder again, after the RPNN images: each rung keeps its
+            # faster time, so a slow spell of this shared machine (run-to-run +-30%) during
+            # the first cannot inflate a speed-up (one during an RPNN image only lowers it).
+            for row in pt_rows:
+                again = render_path_traced(scene, row["spp"], index, 256)
+                row["seconds"] = min(row["seconds"], again.seconds)
             clouds.append({"scene": name, "reference_samples": args.reference_samples,
                            "reference_noise_relmse": noise, "reference_noise_flip":
                            reference_noise_flip(best_rpnn[1], path_traced, pt_ladder[-1], reference,
