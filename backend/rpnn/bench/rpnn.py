@@ -54,7 +54,7 @@ from ..datagen import SPLIT_SEEDS
 from ..errors import RpnnError
 from ..image_io import to_srgb8, write_png
 from ..model_io import load_model
-from ..render import render_path_traced
+from ..render import RenderResult, render_path_traced
 from ..render_rpnn import MODELS, check_domain, render_rpnn
 from ..scene.build import build_render_scene
 from ..scene.format import parse_scene
@@ -276,8 +276,12 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                             flip_cloud=hdr_flip(image, reference, mask=cloud),
                             coverage=float(cloud.mean()))
 
+            def path_tracer_rung(spp: int) -> RenderResult:
+                """The path tracer's ladder image at `spp` (the same image every call)."""
+                return render_path_traced(scene, spp, index, 256)
+
             for spp in pt_ladder:
-                result = render_path_traced(scene, spp, index, 256)
+                result = path_tracer_rung(spp)
                 rows.append(dict(scene=name, label="path tracer", model="", weights=0, spp=spp,
                                  seconds=result.seconds, **errors(result.rgba)))
             path_traced = result.rgba  # the ladder's top rung
@@ -306,8 +310,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             # faster time, so a slow spell of this shared machine (run-to-run +-30%) during
             # the first cannot inflate a speed-up (one during an RPNN image only lowers it).
             for row in pt_rows:
-                again = render_path_traced(scene, row["spp"], index, 256)
-                row["seconds"] = min(row["seconds"], again.seconds)
+                row["seconds"] = min(row["seconds"], path_tracer_rung(row["spp"]).seconds)
             clouds.append({"scene": name, "reference_samples": args.reference_samples,
                            "reference_noise_relmse": noise, "reference_noise_flip":
                            reference_noise_flip(best_rpnn[1], path_traced, pt_ladder[-1], reference,
