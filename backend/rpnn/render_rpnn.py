@@ -8,8 +8,8 @@ they are estimated with different sample counts:
 - direct sun + sky: the path tracer's own estimator cut after the first scatter
   vertex (max_bounces = 0: ratio-tracked shadow ray to every sun, and the sky seen
   directly or after one scattering), `direct_samples` per network sample (with
-  explicit bounces more in pixels the cloud barely covers and fewer in opaque ones:
-  `direct_sample_counts`).
+  explicit bounces half as many, with a forced first scattering where the cloud does
+  not cover a pixel fully: `plan_direct_samples`).
   These paths cost a few percent of a network query and carry most of the remaining
   noise, so splitting them off makes the image converge much faster per second;
 - multiple scattering: per network sample a delta-tracked collision x and the
@@ -50,6 +50,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,7 @@ from .ood import DescriptorDistribution
 from .render import Progress, RenderResult
 from .scene.build import RenderScene
 from .scene.format import SceneFile
+from .tracing.forced import forced_render_samples
 from .tracing.inscatter import estimate_inscattered
 from .tracing.integrator import camera_collisions, render_samples, scatter_onward
 from .volume.grid import Medium
@@ -79,20 +81,24 @@ DIRECT_SAMPLES = 8
 # "Explicit bounces").
 AUTO_BOUNCE_SAMPLES = 128
 # Path-traced samples per pixel follow where their noise shows (measured on the
-# `rpnn bench rpnn` clouds, docs/rpnn.md "Direct samples per pixel"): pixels the cloud
-# barely covers (its thin halo, half of those frames) collide on few camera rays, so
-# their path-traced orders, most of their light, are sparse hits and the noisiest part
-# of the image in FLIP, while their rays are cheap (most cross thin density without a
-# collision or a shadow ray): they get THIN_PIXEL_BOOST times `direct_samples`. In
-# opaque pixels the network's term carries the noise FLIP sees and every ray pays for
-# shadow rays: they get half. A pilot pass classifies the pixels: THIN_PILOT_SAMPLES
-# camera rays each, none collided: thin; all collided: opaque. Its rays have sample
-# indices from PILOT_FIRST_SAMPLE on, which no image uses, so the counts are
-# independent of the image's samples and every pixel's estimate stays unbiased. Only
-# with explicit bounces: the paper's estimator keeps one count everywhere (there the
-# network's bias dominates the halo, and its measurements are unchanged).
+# `rpnn bench rpnn` clouds, docs/rpnn.md "Direct samples per pixel"). Where the cloud
+# does not cover a pixel fully (its thin halo, half of those frames, and its edges)
+# delta tracking makes the path-traced orders, most of such a pixel's light, sparse
+# hits: the noisiest part of the image in FLIP. Those pixels are traced with a forced
+# first scattering instead (rpnn.tracing.forced: every ray meeting density scatters,
+# weighted by its ratio-tracked collision estimate). On validation cloud 0 (one
+# explicit bounce) 4 forced rays in a thin pixel cost 8.8 ms for all of them where 32
+# delta-tracked ones cost 56 ms, and leave 0.21x their variance; in edge pixels 4
+# forced rays cost 5.3 ms against 8 delta-tracked ones' 9.9 ms at 0.83x the variance.
+# In opaque pixels the two are equally efficient and the network's term carries the
+# noise FLIP sees, so they keep delta tracking. Every pixel gets half `direct_samples`
+# (at least 1). A pilot pass classifies the pixels: THIN_PILOT_SAMPLES camera rays
+# each, all collided: opaque, else forced. Its rays have sample indices from
+# PILOT_FIRST_SAMPLE on, which no image uses, so the classes are independent of the
+# image's samples and every pixel's estimate stays unbiased. Only with explicit
+# bounces: the paper's estimator keeps delta tracking and one count everywhere (there
+# the network's bias dominates the halo, and its measurements are unchanged).
 THIN_PILOT_SAMPLES = 16
-THIN_PIXEL_BOOST = 4
 PILOT_FIRST_SAMPLE = 1 << 40
 # The default width: the smallest shipped model that meets the accuracy targets in
 # `rpnn bench rpnn` (the most accurate by relMSE if none did): k6-w64 with one
@@ -224,33 +230,36 @@ def pilot_collisions(scene: RenderScene, seed: int, pilot_samples: int = THIN_PI
     return collided
 
 
-def direct_sample_counts(scene: RenderScene, seed: int, direct_samples: int, adaptive: bool = True) -> np.ndarray:
-    """(H, W) int64: each pixel's path-traced samples per network sample. Adaptive
-    (and direct_samples > 1; 1 is the paper's estimator, one shared collision):
-    `direct_samples` where the pilot's rays partly collided, THIN_PIXEL_BOOST times
-    that where none did, half (at least 1) where all did; else direct_samples
-    everywhere."""
-    counts = np.full((scene.camera.height, scene.camera.width), direct_samples, dtype=np.int64)
+@dataclass
+class DirectSamplePlan:
+    """Path-traced samples per network sample in every pixel, and the pixels (H, W)
+    traced with a forced first scattering."""
+    count: int
+    forced: np.ndarray
+
+
+def plan_direct_samples(scene: RenderScene, seed: int, direct_samples: int, adaptive: bool = True) -> DirectSamplePlan:
+    """Adaptive (and direct_samples > 1; 1 is the paper's estimator, one shared
+    collision): half `direct_samples` (at least 1) everywhere, forced where any pilot
+    ray missed the cloud; else direct_samples everywhere, delta tracked."""
     if adaptive and direct_samples > 1:
-        collided = pilot_collisions(scene, seed)
-        counts[collided == 0] = direct_samples * THIN_PIXEL_BOOST
-        counts[collided == THIN_PILOT_SAMPLES] = max(1, direct_samples // 2)
-    return counts
+        return DirectSamplePlan(max(1, direct_samples // 2), pilot_collisions(scene, seed) < THIN_PILOT_SAMPLES)
+    return DirectSamplePlan(direct_samples, np.zeros((scene.camera.height, scene.camera.width), dtype=np.bool_))
 
 
 def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, progress: Progress | None = None,
                 chunk: int = 8192, fallback_paths: int = 4, direct_samples: int = DIRECT_SAMPLES,
                 explicit_bounces: int = 0, adaptive_direct: bool = True) -> RenderResult:
-    """RPNN render with `samples` network samples per pixel and about `direct_samples`
-    times as many path-traced samples of the first `explicit_bounces` + 1 scattering
-    orders (see the module docstring; with explicit bounces per pixel as
-    `direct_sample_counts` decides unless `adaptive_direct` is False, else exactly that
-    many everywhere); the network predicts the rest, queried `explicit_bounces`
+    """RPNN render with `samples` network samples per pixel and `direct_samples` times
+    as many path-traced samples of the first `explicit_bounces` + 1 scattering orders
+    (see the module docstring; with explicit bounces as `plan_direct_samples` decides
+    unless `adaptive_direct` is False); the network predicts the rest, queried `explicit_bounces`
     phase-sampled scatterings after the camera ray's collision (0: at the collision,
     the paper's estimator). `fallback_paths` = 0 turns the out-of-distribution
     fallback off (it is off anyway for a model without a descriptor distribution)."""
     if explicit_bounces < 0:
         raise RpnnError(f"explicit_bounces is {explicit_bounces}", "use 0 (the paper's estimator) or more")
+    _require_one_volume(scene)  # the network, the fallback and the forced scattering see one medium
     camera = scene.camera
     h, w = camera.height, camera.width
     medium = scene.media[0]
@@ -266,12 +275,15 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     fell_back = np.zeros((h, w))
     network_samples = 0
     started = time.perf_counter()
-    counts = direct_sample_counts(scene, seed, direct_samples, adaptive_direct and explicit_bounces > 0)
+    plan = plan_direct_samples(scene, seed, direct_samples, adaptive_direct and explicit_bounces > 0)
+    delta_counts, forced_counts = (np.where(plan.forced, 0, plan.count), np.where(plan.forced, plan.count, 0))
     distribution = model.distribution if fallback_paths > 0 else None
     max_bounces = int(model.domain.get("max_bounces", 256))
     for s in range(samples):
         # Scattering orders 1..explicit_bounces + 1 and the sky: the path tracer cut there.
-        render_samples(*args, cam, seed, s, s + 1, counts, explicit_bounces, path_traced)
+        render_samples(*args, cam, seed, s, s + 1, delta_counts, explicit_bounces, path_traced)
+        if plan.forced.any():
+            forced_render_samples(*args, cam, seed, s, s + 1, forced_counts, explicit_bounces, path_traced)
         hit[:] = False
         camera_collisions(*args, cam, seed, s, hit, position, direction)
         rows_hit, cols_hit = np.nonzero(hit)  # the same row-major order as position[hit]
@@ -299,9 +311,9 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
         if progress is not None:
             progress(s + 1, samples)
     seconds = time.perf_counter() - started
-    rgba = path_traced / (samples * counts[..., None])
+    rgba = path_traced / (samples * plan.count)
     rgba[..., :3] += predicted_sum / samples
-    return RenderResult(rgba.astype(np.float32), seconds, samples * int(counts.sum()),
+    return RenderResult(rgba.astype(np.float32), seconds, samples * plan.count * h * w,
                         fallback=(fell_back / samples).astype(np.float32),
                         fallback_fraction=float(fell_back.sum()) / network_samples if network_samples else 0.0)
 

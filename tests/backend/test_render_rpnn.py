@@ -14,9 +14,8 @@ from rpnn.model_io import ModelFile
 from rpnn.network import NetworkConfig, RadiancePredictor
 from rpnn.render import render_path_traced
 from rpnn.image_io import read_exr
-from rpnn.render_rpnn import (AUTO_BOUNCE_SAMPLES, THIN_PIXEL_BOOST, check_domain, cloud_size_mfp,
-                              direct_sample_counts, levels_needed, load_for_scene, render_rpnn, select_model,
-                              shipped_models)
+from rpnn.render_rpnn import (AUTO_BOUNCE_SAMPLES, check_domain, cloud_size_mfp, levels_needed, load_for_scene,
+                              plan_direct_samples, render_rpnn, select_model, shipped_models)
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.volume.procedural import CloudShape, cumulus
@@ -90,42 +89,47 @@ def test_an_explicit_bounce_moves_the_second_scattering_order_to_the_path_tracer
         render_rpnn(scene, _constant_model(0.0), 1, 1, explicit_bounces=-1)
 
 
-def test_direct_samples_follow_the_pilots_coverage(tmp_path):
+def test_forced_scattering_follows_the_pilots_coverage(tmp_path):
     scene_file, scene = _scene(tmp_path)
-    counts = direct_sample_counts(scene, 1, 8)
-    assert set(np.unique(counts)) == {4, 8, 8 * THIN_PIXEL_BOOST}
+    plan = plan_direct_samples(scene, 1, 8)
+    assert plan.count == 4
     alpha = render_path_traced(scene, 512, 7, 0).rgba[..., 3]  # independent camera rays
-    assert alpha[counts == 8 * THIN_PIXEL_BOOST].max() < 0.35  # thin: no pilot ray of 16 collided
-    assert alpha[counts == 4].min() > 0.65  # opaque: all of them did
-    assert alpha[counts == 8].min() < 0.95 and alpha[counts == 8].max() > 0.05
-    assert np.array_equal(direct_sample_counts(scene, 1, 8), counts)  # the pilot is seeded
-    assert np.all(direct_sample_counts(scene, 1, 8, adaptive=False) == 8)
-    assert np.all(direct_sample_counts(scene, 1, 1) == 1)  # the paper's estimator: one shared collision
+    assert alpha[~plan.forced].min() > 0.65  # delta tracked: all 16 pilot rays collided
+    assert alpha[plan.forced].min() == 0.0 and alpha[plan.forced].max() > 0.5  # the halo and the edges
+    again = plan_direct_samples(scene, 1, 8)  # the pilot is seeded
+    assert np.array_equal(again.forced, plan.forced)
+    uniform = plan_direct_samples(scene, 1, 8, adaptive=False)
+    assert uniform.count == 8 and not uniform.forced.any()
+    paper = plan_direct_samples(scene, 1, 1)  # the paper's estimator: one shared collision
+    assert paper.count == 1 and not paper.forced.any()
 
 
-def test_per_pixel_direct_samples_keep_every_region_unbiased(tmp_path):
+def test_forced_scattering_keeps_every_region_unbiased(tmp_path):
     # With L_i = 0 and one explicit bounce the image is the path tracer's first two
-    # orders in every pixel, whatever that pixel's count: a count divided wrongly would
-    # scale one class of pixels. An isotropic phase keeps the paths' noise light-tailed.
+    # orders in every pixel, whichever estimator traced it. An isotropic phase keeps
+    # the paths' noise light-tailed.
     scene_file, scene = _scene(tmp_path, phase={"type": "henyey_greenstein", "g": 0.0})
-    counts = direct_sample_counts(scene, 1, 8)
+    plan = plan_direct_samples(scene, 1, 8)
     adaptive = render_rpnn(scene, _constant_model(0.0), 128, 1, explicit_bounces=1)
     uniform = render_rpnn(scene, _constant_model(0.0), 128, 1, explicit_bounces=1, adaptive_direct=False)
     reference = render_path_traced(scene, 16384, 9, 1).rgba
-    assert adaptive.paths == 128 * counts.sum()
-    for count, tolerance in zip(np.unique(counts), (0.04, 0.04, 0.1)):  # opaque, partly covered, thin
-        region = counts == count
-        assert adaptive.rgba[region, :3].sum() == pytest.approx(reference[region, :3].sum(), rel=tolerance)
-        assert adaptive.rgba[region, 3].sum() == pytest.approx(reference[region, 3].sum(), rel=tolerance)
-    # Thin pixels get four times the camera rays: their coverage (alpha, a bounded
-    # per-ray estimate) is about four times less noisy.
-    thin = counts == counts.max()
-    error = {name: np.square(image.rgba[thin, 3] - reference[thin, 3]).mean()
-             for name, image in (("adaptive", adaptive), ("uniform", uniform))}
-    assert error["adaptive"] < 0.5 * error["uniform"]
+    assert adaptive.paths == 128 * 4 * plan.forced.size
+    alpha = reference[..., 3]
+    regions = {"opaque": ~plan.forced, "edges": plan.forced & (alpha >= 0.05), "thin": plan.forced & (alpha < 0.05)}
+    for (name, region), tolerance in zip(regions.items(), (0.04, 0.04, 0.1)):
+        assert region.sum() >= 20, name
+        assert adaptive.rgba[region, :3].sum() == pytest.approx(reference[region, :3].sum(), rel=tolerance), name
+        assert adaptive.rgba[region, 3].sum() == pytest.approx(reference[region, 3].sum(), rel=tolerance), name
+    # Half the rays, forced, leave the thin pixels' colour and coverage less noisy than
+    # delta tracking at the full count.
+    thin = regions["thin"]
+    for channels in (slice(0, 3), 3):
+        error = {name: np.square(image.rgba[thin, channels] - reference[thin, channels]).mean()
+                 for name, image in (("adaptive", adaptive), ("uniform", uniform))}
+        assert error["adaptive"] < 0.5 * error["uniform"], channels
     # The paper's estimator keeps one count everywhere.
     paper = render_rpnn(scene, _constant_model(0.0), 4, 1)
-    assert paper.paths == 4 * 8 * counts.size
+    assert paper.paths == 4 * 8 * plan.forced.size
 
 
 def test_auto_explicit_bounces_switch_to_one_at_the_documented_sample_count(tmp_path, capsys):

@@ -31,11 +31,13 @@ from ..volume.grid import ALBEDO_START, PHASE_START
 from .medium import sample_free_flight, transmittance
 
 # Random streams: separate seeds for image pixels, for L_i query points, for the
-# RPNN renderer's explicit bounces and for the shifts of its stratified first bounce.
+# RPNN renderer's explicit bounces, for the shifts of its stratified first bounce and for
+# its forced first scatterings in thin pixels (rpnn.tracing.forced).
 STREAM_PIXELS = 0
 STREAM_INSCATTER = 1
 STREAM_BOUNCES = 2
 STREAM_STRATA = 3
+STREAM_FORCED = 4
 # The R2 rank-1 lattice (Roberts 2018): sample k of a stratum sits at frac(k * ALPHA +
 # shift), which spreads any number of consecutive samples evenly over [0, 1)^2.
 _PLASTIC = 1.324717957244746
@@ -84,7 +86,7 @@ def total_transmittance(values, majorants, rows, ox, oy, oz, dx, dy, dz, t_max, 
 
 
 @njit(cache=True)
-def _direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state):
+def direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state):
     """Sum over suns of irradiance x phase x transmittance toward the sun."""
     r = 0.0
     g = 0.0
@@ -136,7 +138,7 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
             break
         ox, oy, oz, tr_r, tr_g, tr_b, phase = _scatter_vertex(rows, m, t, ox, oy, oz, dx, dy, dz, tr_r, tr_g, tr_b)
         if suns.shape[0] > 0:
-            sr, sg, sb, state = _direct_sun(values, majorants, rows, suns, phase, ox, oy, oz, dx, dy, dz, state)
+            sr, sg, sb, state = direct_sun(values, majorants, rows, suns, phase, ox, oy, oz, dx, dy, dz, state)
             r += tr_r * sr
             g += tr_g * sg
             b += tr_b * sb

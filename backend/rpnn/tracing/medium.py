@@ -10,6 +10,9 @@ the cell's exit, which is exact because the exponential distribution is memoryle
   distributed with density sigma_t(t) T(t), or inf.
 - `transmittance`: ratio tracking with unbiased Russian roulette on small values;
   an unbiased estimate of T(0, t_max).
+- `majorant_depth`: the majorant's optical depth along a ray;
+  `ratio_tracked_collision`: a collision estimate from every tentative point of
+  ratio tracking (rpnn.tracing.forced).
 """
 
 import math
@@ -85,11 +88,12 @@ def _slab(o, d, lo, hi):
     return t0, t1
 
 
-@njit(cache=True)
-def _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, ratio):
-    """Shared DDA walk. With ratio=False: delta tracking, returns (t_hit or inf, 1, state).
-    With ratio=True: ratio tracking up to t_max, returns (inf, T estimate, state)."""
-    sigma_scale = row[EXTINCTION]
+@njit(cache=True, inline="always")
+def _dda_start(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max):
+    """A 3D DDA over the majorant cells along the ray, from where it enters the grid's
+    box (one voxel wider than the voxel centres) to t_end = min(t_max, its exit):
+    (t, t_end, array-space origin and direction, first cell, steps, t per cell
+    crossed, t of the next crossing per axis). t >= t_end: the ray misses the grid."""
     cell = row[CELL]
     qox, qoy, qoz = to_array_space(row, ox, oy, oz)
     qdx, qdy, qdz = to_array_direction(row, dx, dy, dz)
@@ -99,9 +103,6 @@ def _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, ratio):
     c0, c1 = _slab(qoz, qdz, -1.0, nz)
     t = max(0.0, a0, b0, c0)
     t_end = min(t_max, a1, b1, c1)
-    tr = 1.0
-    if t >= t_end or sigma_scale <= 0.0:
-        return math.inf, tr, state
     mx, my, mz = majorant.shape
     # Majorant-cell coordinates m = (q + 1) / cell.
     mox = (qox + 1.0) / cell
@@ -122,6 +123,39 @@ def _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, ratio):
     next_x = ((cx + (1 if mdx > 0.0 else 0)) - mox) / mdx if mdx != 0.0 else math.inf
     next_y = ((cy + (1 if mdy > 0.0 else 0)) - moy) / mdy if mdy != 0.0 else math.inf
     next_z = ((cz + (1 if mdz > 0.0 else 0)) - moz) / mdz if mdz != 0.0 else math.inf
+    return (t, t_end, qox, qoy, qoz, qdx, qdy, qdz, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z,
+            next_x, next_y, next_z)
+
+
+@njit(cache=True, inline="always")
+def _dda_step(majorant, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z, next_x, next_y, next_z):
+    """Cross into the next majorant cell: (cell, next crossings, still inside the grid)."""
+    mx, my, mz = majorant.shape
+    if next_x <= next_y and next_x <= next_z:
+        cx += step_x
+        next_x += delta_x
+        inside = 0 <= cx < mx
+    elif next_y <= next_z:
+        cy += step_y
+        next_y += delta_y
+        inside = 0 <= cy < my
+    else:
+        cz += step_z
+        next_z += delta_z
+        inside = 0 <= cz < mz
+    return cx, cy, cz, next_x, next_y, next_z, inside
+
+
+@njit(cache=True)
+def _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, ratio):
+    """Shared DDA walk. With ratio=False: delta tracking, returns (t_hit or inf, 1, state).
+    With ratio=True: ratio tracking up to t_max, returns (inf, T estimate, state)."""
+    sigma_scale = row[EXTINCTION]
+    (t, t_end, qox, qoy, qoz, qdx, qdy, qdz, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z,
+     next_x, next_y, next_z) = _dda_start(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max)
+    tr = 1.0
+    if t >= t_end or sigma_scale <= 0.0:
+        return math.inf, tr, state
     while t < t_end:
         t_exit = min(next_x, next_y, next_z, t_end)
         mu = majorant[cx, cy, cz] * sigma_scale
@@ -144,22 +178,77 @@ def _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, ratio):
                     if u * mu < sigma:
                         return t, tr, state
         t = t_exit
-        if next_x <= next_y and next_x <= next_z:
-            cx += step_x
-            next_x += delta_x
-            if cx < 0 or cx >= mx:
-                break
-        elif next_y <= next_z:
-            cy += step_y
-            next_y += delta_y
-            if cy < 0 or cy >= my:
-                break
-        else:
-            cz += step_z
-            next_z += delta_z
-            if cz < 0 or cz >= mz:
-                break
+        cx, cy, cz, next_x, next_y, next_z, inside = _dda_step(majorant, cx, cy, cz, step_x, step_y, step_z, delta_x,
+                                                              delta_y, delta_z, next_x, next_y, next_z)
+        if not inside:
+            break
     return math.inf, tr, state
+
+
+@njit(cache=True)
+def majorant_depth(values, majorant, row, ox, oy, oz, dx, dy, dz):
+    """The majorant's optical depth along the whole ray (the integral of the majorant
+    extinction): the mean number of tentative collisions a tracker draws on it."""
+    sigma_scale = row[EXTINCTION]
+    (t, t_end, _, _, _, _, _, _, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z,
+     next_x, next_y, next_z) = _dda_start(values, majorant, row, ox, oy, oz, dx, dy, dz, math.inf)
+    depth = 0.0
+    while t < t_end:
+        t_exit = min(next_x, next_y, next_z, t_end)
+        depth += majorant[cx, cy, cz] * sigma_scale * (t_exit - t)
+        t = t_exit
+        cx, cy, cz, next_x, next_y, next_z, inside = _dda_step(majorant, cx, cy, cz, step_x, step_y, step_z, delta_x,
+                                                              delta_y, delta_z, next_x, next_y, next_z)
+        if not inside:
+            break
+    return depth
+
+
+@njit(cache=True)
+def ratio_tracked_collision(values, majorant, row, ox, oy, oz, dx, dy, dz, rate_scale, state):
+    """A collision estimate along the whole ray by ratio tracking: tentative points at
+    rate_scale x the majorant (rate lambda >= sigma_t), each weighted w_i = T_i sigma_t /
+    lambda, T_i the ratio-tracking estimate of the transmittance up to it. Returns
+    (sum of w_i, distance of one point chosen with probability w_i / sum, estimate of
+    T(0, inf), state). For any f, E[sum_i w_i f(t_i)] = integral of sigma_t(t) T(0, t)
+    f(t) dt (Campbell's theorem, and each T_i is unbiased given the point), so sum x
+    f(chosen) estimates that integral; sum itself estimates 1 - T(0, inf)."""
+    sigma_scale = row[EXTINCTION]
+    (t, t_end, qox, qoy, qoz, qdx, qdy, qdz, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z,
+     next_x, next_y, next_z) = _dda_start(values, majorant, row, ox, oy, oz, dx, dy, dz, math.inf)
+    tr = 1.0
+    total = 0.0
+    chosen = math.inf
+    if t >= t_end or sigma_scale <= 0.0:
+        return total, chosen, tr, state
+    while t < t_end:
+        t_exit = min(next_x, next_y, next_z, t_end)
+        rate = majorant[cx, cy, cz] * sigma_scale * rate_scale
+        if rate > 0.0:
+            while True:
+                u, state = next_uniform(state)
+                t -= math.log(1.0 - u) / rate
+                if t >= t_exit:
+                    break
+                ratio = density_at(values, qox + t * qdx, qoy + t * qdy, qoz + t * qdz) * sigma_scale / rate
+                if ratio > 0.0:
+                    w = tr * ratio
+                    total += w
+                    u, state = next_uniform(state)
+                    if u * total < w:  # reservoir: each point kept with probability w_i / sum
+                        chosen = t
+                    tr *= 1.0 - ratio
+                    if tr < _ROULETTE_BELOW:
+                        u, state = next_uniform(state)
+                        if u >= _ROULETTE_SURVIVAL:
+                            return total, chosen, 0.0, state
+                        tr /= _ROULETTE_SURVIVAL
+        t = t_exit
+        cx, cy, cz, next_x, next_y, next_z, inside = _dda_step(majorant, cx, cy, cz, step_x, step_y, step_z, delta_x,
+                                                              delta_y, delta_z, next_x, next_y, next_z)
+        if not inside:
+            break
+    return total, chosen, tr, state
 
 
 @njit(cache=True)

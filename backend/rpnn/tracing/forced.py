@@ -1,0 +1,107 @@
+"""Forced first scattering: the camera ray's first scattering orders where a cloud
+barely covers a pixel.
+
+Along a camera ray the once-scattered light is the integral over distance t of
+T(0, t) sigma_s(t) L_s(t), L_s the light scattered at t toward the camera. Delta
+tracking estimates it with one collision drawn with density sigma_t T: where a cloud
+barely covers a pixel (optical depth tau << 1) a ray collides with probability ~tau,
+so the estimate is a rare hit with relative variance ~1 / tau. Here every ray that
+meets any density scatters:
+
+- the ray is ratio-tracked through the medium with tentative points at a rate of at
+  least the majorant, raised so that at least CANDIDATES fall on the ray
+  (`ratio_tracked_collision`): point i gets the weight w_i = T_i sigma_t / rate, T_i
+  the ratio-tracked transmittance up to it, and one point y is kept with probability
+  w_i / sum(w) (a reservoir);
+- the estimate is albedo x sum(w) x L_s(y), with L_s(y) the path tracer's own
+  (`trace`: next-event estimation to every sun, then the phase-sampled continuation
+  from scattering vertex 1 on), and the sky behind the cloud times the walk's final
+  transmittance; alpha is 1 minus that transmittance.
+
+It is unbiased: E[sum_i w_i L_s(t_i)] is the integral above (Campbell's theorem over
+the tentative points; each T_i is unbiased given its point), and choosing y with
+probability w_i / sum(w) keeps that expectation. sum(w) estimates 1 - T(0, inf) with
+little noise where the ray is thin (many tentative points, small weights) and,
+because the weights carry the transmittance, stays bounded where a ray through the
+pixel meets dense cloud. The estimator pays a shadow ray on every such ray instead of
+on ~tau of them: it gains in the pixels the RPNN renderer's pilot found no collision
+in and loses in opaque ones, where delta tracking's one collision has no noise in
+its position weight at all. It handles one medium (the RPNN renderer's scenes).
+"""
+
+from numba import njit, prange
+
+from ..camera import generate_ray
+from ..phase import PHASE_PARAMS, phase_sample_direction
+from ..rng import next_uniform, seed_state
+from ..volume.grid import ALBEDO_START, PHASE_START
+from .integrator import STREAM_FORCED, direct_sun, spread_stride, trace
+from .medium import majorant_depth, ratio_tracked_collision
+
+# The fewest tentative points per ray: each costs one density lookup where a shadow
+# ray costs tens, and 16 estimate a thin ray's optical depth to a few percent.
+CANDIDATES = 16
+
+
+@njit(cache=True)
+def forced_trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, max_bounces, state):
+    """Radiance along the camera ray from o toward d, scattering orders 1..max_bounces + 1
+    and the sky as `trace` counts them, with a forced first scattering in medium 0:
+    (r, g, b, 1 - the ratio-tracked transmittance, state)."""
+    row = rows[0]
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    through = 1.0
+    depth = majorant_depth(values[0], majorants[0], row, ox, oy, oz, dx, dy, dz)
+    if depth > 0.0:
+        total, t, through, state = ratio_tracked_collision(values[0], majorants[0], row, ox, oy, oz, dx, dy, dz,
+                                                           max(1.0, CANDIDATES / depth), state)
+        if total > 0.0:
+            x = ox + t * dx
+            y = oy + t * dy
+            z = oz + t * dz
+            phase = row[PHASE_START:PHASE_START + PHASE_PARAMS]
+            if suns.shape[0] > 0:
+                sr, sg, sb, state = direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state)
+                r += sr
+                g += sg
+                b += sb
+            if max_bounces > 0 or sky[0] != 0.0 or sky[1] != 0.0 or sky[2] != 0.0:
+                ex, ey, ez, state = phase_sample_direction(phase, dx, dy, dz, state)
+                lr, lg, lb, _, state = trace(values, majorants, rows, suns, sky, x, y, z, ex, ey, ez, 1, max_bounces,
+                                             state)
+                r += lr
+                g += lg
+                b += lb
+            r *= total * row[ALBEDO_START]
+            g *= total * row[ALBEDO_START + 1]
+            b *= total * row[ALBEDO_START + 2]
+    return r + through * sky[0], g + through * sky[1], b + through * sky[2], 1.0 - through, state
+
+
+@njit(cache=True, parallel=True)
+def forced_render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, multiplier,
+                          max_bounces, accum):
+    """`render_samples` with `forced_trace`: add samples [first_sample, last_sample) x
+    multiplier[y, x] of every pixel into accum (H, W, 4), RGB and alpha; pixels with
+    multiplier 0 are skipped. One medium only."""
+    height, width, _ = accum.shape
+    n = height * width
+    stride = spread_stride(n)
+    for k in prange(n):
+        pixel = k * stride % n
+        py = pixel // width
+        px = pixel - py * width
+        times = multiplier[py, px]
+        for s in range(first_sample * times, last_sample * times):
+            state = seed_state(seed, STREAM_FORCED * 0x100000000 + pixel, s)
+            u, state = next_uniform(state)
+            v, state = next_uniform(state)
+            ox, oy, oz, dx, dy, dz = generate_ray(cam, px, py, u, v)
+            r, g, b, alpha, state = forced_trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz,
+                                                 max_bounces, state)
+            accum[py, px, 0] += r
+            accum[py, px, 1] += g
+            accum[py, px, 2] += b
+            accum[py, px, 3] += alpha
