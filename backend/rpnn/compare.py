@@ -29,19 +29,38 @@ def relmse(test: np.ndarray, reference: np.ndarray, epsilon: float = RELMSE_EPSI
     return float(per_pixel[mask].mean() if mask is not None else per_pixel.mean())
 
 
-def hdr_flip_map(test: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """Per-pixel HDR-FLIP error (H, W)."""
+def _linear_rgb(image: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.maximum(image[..., :3], 0.0), dtype=np.float32)
+
+
+def flip_exposures(reference: np.ndarray, pixels: np.ndarray) -> dict:
+    """HDR-FLIP's exposure range by its own rule (start from the largest luminance, stop
+    from the median) taken over the reference's `pixels` (H, W bool) only. By default the
+    rule sees the whole frame: where over half of it is black sky the median is zero and
+    the range ends 10-24 stops up, judging near-black pixels at up to 16-million-fold gain
+    (docs/rpnn.md, "FLIP's exposure range")."""
     import flip_evaluator  # imported here: its OpenMP runtime is only needed for comparisons
 
-    t = np.ascontiguousarray(np.maximum(test[..., :3], 0.0), dtype=np.float32)
-    r = np.ascontiguousarray(np.maximum(reference[..., :3], 0.0), dtype=np.float32)
-    error_map, _, _ = flip_evaluator.evaluate(r, t, "HDR", applyMagma=False)
+    inside = _linear_rgb(reference)[pixels][None]
+    _, _, parameters = flip_evaluator.evaluate(inside, inside, "HDR", applyMagma=False)
+    return {"startExposure": parameters["startExposure"], "stopExposure": parameters["stopExposure"]}
+
+
+def hdr_flip_map(test: np.ndarray, reference: np.ndarray, exposures: dict | None = None) -> np.ndarray:
+    """Per-pixel HDR-FLIP error (H, W); `exposures` (flip_exposures) overrides FLIP's
+    exposure range."""
+    import flip_evaluator
+
+    r = _linear_rgb(reference)
+    error_map, _, _ = flip_evaluator.evaluate(r, _linear_rgb(test), "HDR", applyMagma=False,
+                                              parameters=dict(exposures or {}))
     return np.asarray(error_map).reshape(r.shape[:2])
 
 
-def hdr_flip(test: np.ndarray, reference: np.ndarray, mask: np.ndarray | None = None) -> float:
+def hdr_flip(test: np.ndarray, reference: np.ndarray, mask: np.ndarray | None = None,
+             exposures: dict | None = None) -> float:
     """Mean HDR-FLIP, over the pixels of `mask` if given."""
-    error_map = hdr_flip_map(test, reference)
+    error_map = hdr_flip_map(test, reference, exposures)
     return float(error_map[mask].mean() if mask is not None else error_map.mean())
 
 

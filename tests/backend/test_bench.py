@@ -14,7 +14,7 @@ from rpnn.bench.rpnn import flip_noise_free, halo_brightness, reference_noise_fl
 from rpnn.bench.flicker import frame_scene, temporal_noise
 from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
 from rpnn.cli import main
-from rpnn.compare import hdr_flip
+from rpnn.compare import flip_exposures, hdr_flip
 from rpnn.render import RenderResult
 from rpnn.render_rpnn import MODELS
 from rpnn.scene.format import load_scene_file
@@ -297,7 +297,7 @@ def _summary_rows(flips: list[float], relmse: float = 0.002) -> list[dict]:
     rows = []
     for index, flip in enumerate(flips):
         common = dict(scene=f"validation_{index}", flip_noise_free=flip, halo_brightness=1.0, relmse_cloud=relmse,
-                      flip_cloud=flip, coverage=0.5)
+                      flip_cloud=flip, flip_cloud_exposures=flip, coverage=0.5)
         rows.append(dict(common, label="path tracer", model="", weights=0, spp=16, seconds=10.0, relmse=0.1, flip=0.2))
         rows.append(dict(common, label="RPNN m", model="m", weights=1000, spp=4, seconds=1.0, relmse=relmse, flip=flip))
     return rows
@@ -320,7 +320,7 @@ def _speed_rows(rpnn_errors: list[float], noise: float) -> list[dict]:
     and an RPNN ladder (1 s, 4 s, ...) with the given errors; every relMSE as measured
     against a reference with `noise`."""
     common = dict(scene="validation_0", flip=0.04, flip_noise_free=0.04, halo_brightness=1.0, relmse_cloud=0.0,
-                  flip_cloud=0.04, coverage=0.5)
+                  flip_cloud=0.04, flip_cloud_exposures=0.03, coverage=0.5)
     rows = [dict(common, label="path tracer", model="", weights=0, spp=spp, seconds=seconds,
                  relmse=1.0 / seconds + noise) for spp, seconds in ((64, 10.0), (256, 40.0))]
     rows += [dict(common, label="RPNN m", model="m", weights=1000, spp=4 ** (i + 1), seconds=4.0 ** i,
@@ -341,3 +341,24 @@ def test_speedup_compares_errors_against_the_noise_free_image():
     unresolved = summarize(_speed_rows([0.003, 0.00001], noise), clouds, ["m"], 0)["models"][0]
     assert unresolved["speedup_is_lower_bound"]
     assert unresolved["speedup_vs_path_tracer_at_equal_error"] == pytest.approx(1.0 / (0.25 * noise) / 4.0)
+
+
+def test_flip_exposures_from_the_clouds_pixels_ignore_the_black_sky():
+    # A lit blob on a black frame (three quarters black: the median is zero). By default
+    # HDR-FLIP's exposure range then reaches far up and a faint haze of 1e-6 in the sky,
+    # invisible at any sensible exposure, counts; with the range taken from the blob's
+    # pixels it does not, while an error on the blob counts either way.
+    rng = np.random.default_rng(3)
+    reference = np.zeros((32, 32, 3), dtype=np.float32)
+    blob = np.zeros((32, 32), dtype=bool)
+    blob[8:24, 8:24] = True
+    reference[blob] = rng.uniform(0.1, 0.5, (blob.sum(), 1))
+    exposures = flip_exposures(reference, blob)
+    assert exposures["stopExposure"] < 6.0
+    haze = reference.copy()
+    haze[~blob] = rng.uniform(0.0, 2e-6, ((~blob).sum(), 1))
+    assert hdr_flip(haze, reference) > 0.05
+    assert hdr_flip(haze, reference, exposures=exposures) < 1e-3
+    darker = reference * np.where(blob, 0.8, 1.0)[..., None].astype(np.float32)
+    assert hdr_flip(darker, reference, exposures=exposures) > 0.01
+    assert hdr_flip(darker, reference, mask=blob, exposures=exposures) > 0.04

@@ -23,7 +23,10 @@ within them (not their means); the default is the smallest model that does.
 (rpnn.render_rpnn).
 Errors are reported over the whole frame and over the cloud's pixels only (where the
 reference's alpha exceeds 0.01): the sky around a cloud is error-free for every
-method and dilutes whole-frame means by the cloud's coverage.
+method and dilutes whole-frame means by the cloud's coverage. flip_cloud_exposures is
+the whole frame's FLIP with HDR-FLIP's exposure range taken from the cloud's pixels
+(rpnn.compare.flip_exposures): by default FLIP takes it from the whole frame, whose
+median pixel here is the black sky, and judges the halo at up to 24 stops of gain.
 Per cloud it also estimates the FLIP of the reference's own noise (reference_noise_flip):
 the floor under every FLIP measured against that reference; and every image's FLIP
 against the reference with that noise extrapolated away (flip_noise_free, from an
@@ -49,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from ..commands import set_threads
-from ..compare import hdr_flip, relmse
+from ..compare import flip_exposures, hdr_flip, relmse
 from ..datagen import SPLIT_SEEDS
 from ..errors import RpnnError
 from ..image_io import to_srgb8, write_png
@@ -180,6 +183,7 @@ def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_b
                "clouds": clouds, "models": []}
     for model_name in names:
         finals, speedups, measured_speedups, denoised, best_flips, best_noise_free = [], [], [], [], [], []
+        best_cloud_exposures = []
         resolved = True
         for index in range(len(clouds)):
             name = f"validation_{index}"
@@ -190,6 +194,7 @@ def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_b
             final = converged_rung(ladder_rows, "relmse_without_reference_noise")
             best_flips.append(min(ladder_rows, key=lambda r: r["flip"]))
             best_noise_free.append(min(r["flip_noise_free"] for r in ladder_rows))
+            best_cloud_exposures.append(min(r["flip_cloud_exposures"] for r in ladder_rows))
             pt_rows = [r for r in rows if r["scene"] == name and r["label"] == "path tracer"]
             finals.append(final)
             error, resolved_here = error_without_reference_noise(final["relmse"], noise)
@@ -208,6 +213,8 @@ def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_b
                  "lowest_flip_per_cloud": [f["flip"] for f in best_flips],
                  "lowest_flip_noise_free_per_cloud": best_noise_free,
                  "mean_lowest_flip_noise_free": float(np.mean(best_noise_free)),
+                 # FLIP with the exposure range of the cloud's pixels (flip_exposures), per cloud.
+                 "lowest_flip_cloud_exposures_per_cloud": best_cloud_exposures,
                  "halo_brightness_per_cloud": [f["halo_brightness"] for f in finals],
                  "mean_relmse_cloud": float(np.mean([f["relmse_cloud"] for f in finals])),
                  "mean_flip_cloud": float(np.mean([f["flip_cloud"] for f in finals])),
@@ -265,6 +272,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             print(f"{name}: reference {args.reference_samples} spp ({took})", flush=True)
 
             cloud = reference[..., 3] > CLOUD_ALPHA
+            cloud_exposures = flip_exposures(reference, cloud)
             independent = render_path_traced(scene, pt_ladder[-1], NOISE_SEED + index, 256).rgba
 
             def errors(image: np.ndarray) -> dict:
@@ -274,6 +282,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                             halo_brightness=halo_brightness(image, reference),
                             relmse_cloud=relmse(image, reference, mask=cloud),
                             flip_cloud=hdr_flip(image, reference, mask=cloud),
+                            flip_cloud_exposures=hdr_flip(image, reference, exposures=cloud_exposures),
                             coverage=float(cloud.mean()))
 
             def path_tracer_rung(spp: int) -> RenderResult:
@@ -303,7 +312,8 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                           f"{r['flip']:.4f} (noise-free reference: {r['flip_noise_free']:.4f}), halo brightness "
                           f"{r['halo_brightness']:.3f}; cloud only "
                           f"({r['coverage']:.0%} of the frame): relMSE "
-                          f"{r['relmse_cloud']:.4g} FLIP {r['flip_cloud']:.4f}", flush=True)
+                          f"{r['relmse_cloud']:.4g} FLIP {r['flip_cloud']:.4f}; FLIP with the cloud's exposure "
+                          f"range {r['flip_cloud_exposures']:.4f}", flush=True)
                 write_png(out / f"{name}_{model_name}.png", to_srgb8(result.rgba[..., :3]))
                 best_rpnn = min(best_rpnn, (rows[-1]["flip"], result.rgba), key=lambda b: b[0])
             # The path tracer's ladder again, after the RPNN images: each rung keeps its
@@ -325,7 +335,7 @@ def bench_rpnn(args: argparse.Namespace) -> None:
     summary = summarize(rows, clouds, names, args.explicit_bounces)
     (out / "bench_rpnn.json").write_text(json.dumps(summary, indent=2) + "\n")
     print("\nmodel      weights  spp  relMSE (- ref. noise)  FLIP    cloud: relMSE  FLIP    seconds  speed-up vs PT "
-          "(per cloud)  lowest FLIP (spp)  noise-free ref.")
+          "(per cloud)  lowest FLIP (spp)  noise-free ref.  cloud's exposures (per cloud)")
     for m in summary["models"]:
         print(f"{m['model']:<10} {m['weights']:>7}  {m['spp']:>3}  {m['mean_relmse']:.4g} "
               f"({m['mean_relmse_without_reference_noise']:.2g})  {m['mean_flip']:.4f}  {m['mean_relmse_cloud']:.4g}  "
@@ -333,7 +343,8 @@ def bench_rpnn(args: argparse.Namespace) -> None:
               f"{'>=' if m['speedup_is_lower_bound'] else ''}{m['speedup_vs_path_tracer_at_equal_error']:.1f}x "
               f"({' / '.join(f'{v:.0f}' for v in m['speedup_per_cloud'])}; as measured "
               f"{m['speedup_at_equal_measured_error']:.1f}x)"
-              f"  {m['mean_lowest_flip']:.4f} ({m['lowest_flip_spp']})  {m['mean_lowest_flip_noise_free']:.4f}")
+              f"  {m['mean_lowest_flip']:.4f} ({m['lowest_flip_spp']})  {m['mean_lowest_flip_noise_free']:.4f}"
+              f"  {' / '.join(f'{v:.4f}' for v in m['lowest_flip_cloud_exposures_per_cloud'])}")
     floors = ", ".join(f"{c['scene']} {c['reference_noise_flip']:.4f}" for c in clouds)
     print(f"FLIP of the references' own noise (estimate): {floors}")
     print(f"default: {summary['default']} ({summary['default_reason']}); the renderer's default width is "
