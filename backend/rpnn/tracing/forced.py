@@ -31,11 +31,9 @@ its position weight at all. It handles one medium (the RPNN renderer's scenes).
 
 from numba import njit, prange
 
-from ..camera import generate_ray
 from ..phase import PHASE_PARAMS, phase_sample_direction
-from ..rng import next_uniform, seed_state
 from ..volume.grid import ALBEDO_START, PHASE_START
-from .integrator import STREAM_FORCED, direct_sun, spread_stride, trace
+from .integrator import STREAM_FORCED, camera_ray, direct_sun, spread_stride, trace
 from .medium import majorant_depth, ratio_tracked_collision
 
 # The fewest tentative points per ray: each costs one density lookup where a shadow
@@ -95,10 +93,7 @@ def forced_render_samples(values, majorants, rows, suns, sky, cam, seed, first_s
         px = pixel - py * width
         times = multiplier[py, px]
         for s in range(first_sample * times, last_sample * times):
-            state = seed_state(seed, STREAM_FORCED * 0x100000000 + pixel, s)
-            u, state = next_uniform(state)
-            v, state = next_uniform(state)
-            ox, oy, oz, dx, dy, dz = generate_ray(cam, px, py, u, v)
+            ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_FORCED, pixel, px, py, s)
             r, g, b, alpha, state = forced_trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz,
                                                  max_bounces, state)
             accum[py, px, 0] += r

@@ -61,6 +61,17 @@ def spread_stride(n):
     return stride
 
 
+@njit(cache=True, inline="always")
+def camera_ray(cam, seed, stream, pixel, px, py, sample):
+    """The camera ray of sample index `sample` of pixel (px, py) (flat index `pixel`) in a
+    random stream, and the stream's state after it: (ox, oy, oz, dx, dy, dz, state)."""
+    state = seed_state(seed, stream * 0x100000000 + pixel, sample)
+    u, state = next_uniform(state)
+    v, state = next_uniform(state)
+    ox, oy, oz, dx, dy, dz = generate_ray(cam, px, py, u, v)
+    return ox, oy, oz, dx, dy, dz, state
+
+
 @njit(cache=True)
 def sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, t_max, state):
     """(distance, medium index or -1, state) of the first real collision."""
@@ -176,10 +187,7 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
         px = pixel - py * width
         times = multiplier[py, px]
         for s in range(first_sample * times, last_sample * times):
-            state = seed_state(seed, STREAM_PIXELS * 0x100000000 + pixel, s)
-            u, state = next_uniform(state)
-            v, state = next_uniform(state)
-            ox, oy, oz, dx, dy, dz = generate_ray(cam, px, py, u, v)
+            ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_PIXELS, pixel, px, py, s)
             r, g, b, hit, state = trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, 0,
                                         max_bounces, state)
             accum[py, px, 0] += r
@@ -230,10 +238,7 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit
         pixel = k * stride % n
         py = pixel // width
         px = pixel - py * width
-        state = seed_state(seed, STREAM_PIXELS * 0x100000000 + pixel, sample)
-        u, state = next_uniform(state)
-        v, state = next_uniform(state)
-        ox, oy, oz, dx, dy, dz = generate_ray(cam, px, py, u, v)
+        ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_PIXELS, pixel, px, py, sample)
         t, m, state = sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, math.inf, state)
         hit[py, px] = m >= 0
         if m >= 0:
