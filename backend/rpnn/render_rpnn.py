@@ -101,8 +101,9 @@ AUTO_BOUNCE_SAMPLES = 128
 THIN_PILOT_SAMPLES = 16
 PILOT_FIRST_SAMPLE = 1 << 40
 # The default width: the smallest shipped model that meets the accuracy targets in
-# `rpnn bench rpnn` (the most accurate by relMSE if none did): k6-w64 with one
-# explicit bounce, what final renders use; see samples/models/README.md.
+# `rpnn bench rpnn` (the most accurate by relMSE if none does): k6-w64, the most
+# accurate with one explicit bounce, what final renders use, and with the paper's
+# estimator; see samples/models/README.md.
 DEFAULT_WIDTH = 64
 
 
