@@ -80,24 +80,25 @@ DIRECT_SAMPLES = 8
 # another 6-28%), while below 64 spp its extra noise dominates (docs/rpnn.md,
 # "Explicit bounces").
 AUTO_BOUNCE_SAMPLES = 128
-# Path-traced samples per pixel follow where their noise shows (measured on the
-# `rpnn bench rpnn` clouds, docs/rpnn.md "Direct samples per pixel"). Where the cloud
-# does not cover a pixel fully (its thin halo, half of those frames, and its edges)
-# delta tracking makes the path-traced orders, most of such a pixel's light, sparse
-# hits: the noisiest part of the image in FLIP. Those pixels are traced with a forced
-# first scattering instead (rpnn.tracing.forced: every ray meeting density scatters,
-# weighted by its ratio-tracked collision estimate). On validation cloud 0 (one
-# explicit bounce) 4 forced rays in a thin pixel cost 8.8 ms for all of them where 32
-# delta-tracked ones cost 56 ms, and leave 0.21x their variance; in edge pixels 4
-# forced rays cost 5.3 ms against 8 delta-tracked ones' 9.9 ms at 0.83x the variance.
-# In opaque pixels the two are equally efficient and the network's term carries the
-# noise FLIP sees, so they keep delta tracking. Every pixel gets half `direct_samples`
-# (at least 1). A pilot pass classifies the pixels: THIN_PILOT_SAMPLES camera rays
-# each, all collided: opaque, else forced. Its rays have sample indices from
-# PILOT_FIRST_SAMPLE on, which no image uses, so the classes are independent of the
-# image's samples and every pixel's estimate stays unbiased. Only with explicit
-# bounces: the paper's estimator keeps delta tracking and one count everywhere (there
-# the network's bias dominates the halo, and its measurements are unchanged).
+# Path-traced samples per pixel follow where their noise shows (measured on the `rpnn
+# bench rpnn` clouds, docs/rpnn.md "Direct samples per pixel" and "Forced first
+# scattering"). Where the cloud does not cover a pixel fully (its thin halo, half of
+# those frames, and its edges) delta tracking makes the path-traced orders, most of such
+# a pixel's light, sparse hits: the noisiest part of the image in FLIP. Those pixels are
+# traced with a forced first scattering instead (rpnn.tracing.forced: every ray meeting
+# density scatters, weighted by its ratio-tracked collision estimate). On validation
+# cloud 0 (one explicit bounce) 4 forced rays in every thin pixel cost 8.8 ms where 32
+# delta-tracked ones cost 56 ms, and leave 0.21x their variance; in the edge pixels 4
+# forced rays cost 5.3 ms against 8 delta-tracked ones' 9.9 ms at 0.83x the variance (on
+# cloud 1 2.7x: one rule for both classes keeps the plan simple). In opaque pixels the
+# two are equally efficient and the network's term carries the noise FLIP sees, so they
+# keep delta tracking. Every pixel gets half `direct_samples` (at least 1). A pilot pass
+# classifies the pixels: THIN_PILOT_SAMPLES camera rays each, all collided: opaque, else
+# forced. Its rays have sample indices from PILOT_FIRST_SAMPLE on, which no image uses,
+# so the classes are independent of the image's samples and every pixel's estimate stays
+# unbiased. Only with explicit bounces: the paper's estimator keeps delta tracking and
+# one count everywhere (there the network's bias dominates the halo, and its
+# measurements are unchanged).
 THIN_PILOT_SAMPLES = 16
 PILOT_FIRST_SAMPLE = 1 << 40
 # The default width: the smallest shipped model that meets the accuracy targets in
@@ -253,10 +254,10 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
                 explicit_bounces: int = 0, adaptive_direct: bool = True) -> RenderResult:
     """RPNN render with `samples` network samples per pixel and `direct_samples` times
     as many path-traced samples of the first `explicit_bounces` + 1 scattering orders
-    (see the module docstring; with explicit bounces as `plan_direct_samples` decides
-    unless `adaptive_direct` is False); the network predicts the rest, queried `explicit_bounces`
-    phase-sampled scatterings after the camera ray's collision (0: at the collision,
-    the paper's estimator). `fallback_paths` = 0 turns the out-of-distribution
+    (see the module docstring; with explicit bounces half as many, some forced, as
+    `plan_direct_samples` decides, unless `adaptive_direct` is False); the network
+    predicts the rest, queried `explicit_bounces` phase-sampled scatterings after the
+    camera ray's collision (0: at the collision, the paper's estimator). `fallback_paths` = 0 turns the out-of-distribution
     fallback off (it is off anyway for a model without a descriptor distribution)."""
     if explicit_bounces < 0:
         raise RpnnError(f"explicit_bounces is {explicit_bounces}", "use 0 (the paper's estimator) or more")
