@@ -9,7 +9,7 @@ from typing import Callable
 import numpy as np
 
 from .scene.build import RenderScene
-from .tracing.integrator import render_samples
+from .tracing.image import render_samples
 
 # progress(samples_done, samples_total) -> None; raise to cancel (e.g. KeyboardInterrupt).
 Progress = Callable[[int, int], None]
@@ -44,10 +44,11 @@ def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces:
     args = scene.kernel_arguments()
     cam = camera.packed()
     every_pixel_once = np.ones((camera.height, camera.width), dtype=np.int64)
+    delta_tracked = np.zeros((camera.height, camera.width), dtype=np.bool_)
     start = time.perf_counter()
     while done < samples:
         end = min(samples, done + batch)
-        render_samples(*args, cam, seed, done, end, every_pixel_once, max_bounces, accum)
+        render_samples(*args, cam, seed, done, end, every_pixel_once, delta_tracked, max_bounces, accum)
         done = end
         if progress is not None:
             progress(done, samples)

@@ -7,8 +7,7 @@ from numba import njit
 
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
-from rpnn.tracing.forced import forced_render_samples
-from rpnn.tracing.integrator import render_samples
+from rpnn.tracing.image import render_samples
 from rpnn.rng import seed_state
 from rpnn.tracing.medium import (density_at, majorant_depth, ratio_tracked_collision, to_array_direction,
                                  to_array_space)
@@ -89,14 +88,16 @@ def _walks(values, majorant, row, origin, direction, rate_scale, middle, n):
     return out
 
 
-def _passes(kernel, scene, max_bounces, samples, passes, seed):
-    """Per pass the mean of `samples` samples per pixel: (passes, H, W, 4)."""
+def _passes(forced, scene, max_bounces, samples, passes, seed):
+    """Per pass the mean of `samples` samples per pixel, every pixel forced or every one
+    delta tracked: (passes, H, W, 4)."""
     args, cam = scene.kernel_arguments(), scene.camera.packed()
     ones = np.ones((scene.camera.height, scene.camera.width), dtype=np.int64)
+    everywhere = np.full(ones.shape, forced)
     out = []
     for p in range(passes):
         accum = np.zeros((scene.camera.height, scene.camera.width, 4))
-        kernel(*args, cam, seed, p * samples, (p + 1) * samples, ones, max_bounces, accum)
+        render_samples(*args, cam, seed, p * samples, (p + 1) * samples, ones, everywhere, max_bounces, accum)
         out.append(accum / samples)
     return np.array(out)
 
@@ -116,10 +117,10 @@ def test_forced_first_scattering_agrees_with_delta_tracking(tmp_path, density, m
     # seen through them is as noisy either way).
     scene = _scene(tmp_path, sky, density)
     passes = 16
-    delta = _passes(render_samples, scene, max_bounces, delta_samples, passes, seed=3)
-    forced = _passes(forced_render_samples, scene, max_bounces, forced_samples, passes, seed=4)
+    delta = _passes(False, scene, max_bounces, delta_samples, passes, seed=3)
+    forced = _passes(True, scene, max_bounces, forced_samples, passes, seed=4)
     # Classified by an independent image: by either one's own noise would bias its sums.
-    alpha = _passes(forced_render_samples, scene, 0, 64, 1, seed=5)[0, ..., 3]
+    alpha = _passes(True, scene, 0, 64, 1, seed=5)[0, ..., 3]
     classes = {"thin": (alpha > 1e-4) & (alpha < 0.05), "partly": (alpha >= 0.05) & (alpha < 0.95),
                "opaque": alpha >= 0.95}
     checked = 0

@@ -12,6 +12,7 @@ from rpnn.render import render_path_traced
 from rpnn.scene.build import build_render_scene, object_space_density_factor
 from rpnn.scene.format import load_scene_file
 from rpnn.tracing import integrator
+from rpnn.tracing.image import render_samples
 from scenes import box_matrix, perspective_camera, scene_dict, write_grid, write_scene
 
 
@@ -61,10 +62,11 @@ def test_a_per_pixel_multiplier_takes_that_pixels_consecutive_sample_indices(sce
     args, cam = scene.kernel_arguments(), scene.camera.packed()
     multiplier = (np.arange(16 * 16).reshape(16, 16) % 3 + 1).astype(np.int64)
     varied = np.zeros((16, 16, 4))
-    integrator.render_samples(*args, cam, 5, 2, 3, multiplier, 32, varied)
+    delta_tracked = np.zeros((16, 16), dtype=np.bool_)
+    render_samples(*args, cam, 5, 2, 3, multiplier, delta_tracked, 32, varied)
     for m in (1, 2, 3):
         uniform = np.zeros((16, 16, 4))
-        integrator.render_samples(*args, cam, 5, 2 * m, 3 * m, np.ones_like(multiplier), 32, uniform)
+        render_samples(*args, cam, 5, 2 * m, 3 * m, np.ones_like(multiplier), delta_tracked, 32, uniform)
         np.testing.assert_array_equal(varied[multiplier == m], uniform[multiplier == m])
     assert varied[..., 3].max() > 1.0  # a pixel with several samples in the pass counted them all
 

@@ -29,11 +29,11 @@ in and loses in opaque ones, where delta tracking's one collision has no noise i
 its position weight at all. It handles one medium (the RPNN renderer's scenes).
 """
 
-from numba import njit, prange
+from numba import njit
 
 from ..phase import PHASE_PARAMS, phase_sample_direction
 from ..volume.grid import ALBEDO_START, PHASE_START
-from .integrator import STREAM_FORCED, camera_ray, direct_sun, spread_stride, trace
+from .integrator import direct_sun, trace
 from .medium import majorant_depth, ratio_tracked_collision
 
 # The fewest tentative points per ray: each costs one density lookup where a shadow
@@ -76,27 +76,3 @@ def forced_trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, max
             g *= total * row[ALBEDO_START + 1]
             b *= total * row[ALBEDO_START + 2]
     return r + through * sky[0], g + through * sky[1], b + through * sky[2], 1.0 - through, state
-
-
-@njit(cache=True, parallel=True)
-def forced_render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, multiplier,
-                          max_bounces, accum):
-    """`render_samples` with `forced_trace`: add samples [first_sample, last_sample) x
-    multiplier[y, x] of every pixel into accum (H, W, 4), RGB and alpha; pixels with
-    multiplier 0 are skipped. One medium only."""
-    height, width, _ = accum.shape
-    n = height * width
-    stride = spread_stride(n)
-    for k in prange(n):
-        pixel = k * stride % n
-        py = pixel // width
-        px = pixel - py * width
-        times = multiplier[py, px]
-        for s in range(first_sample * times, last_sample * times):
-            ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_FORCED, pixel, px, py, s)
-            r, g, b, alpha, state = forced_trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz,
-                                                 max_bounces, state)
-            accum[py, px, 0] += r
-            accum[py, px, 1] += g
-            accum[py, px, 2] += b
-            accum[py, px, 3] += alpha

@@ -171,33 +171,6 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
 
 
 @njit(cache=True, parallel=True)
-def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, multiplier,
-                   max_bounces, accum):
-    """Add samples [first_sample, last_sample) x multiplier[y, x] of every pixel into
-    accum (H, W, 4): RGB radiance and alpha = 1 - transmittance along the camera ray
-    (one binary estimate per sample: did the camera ray collide). The multiplier
-    (H, W) gives some pixels more samples per pass (all ones: the same count for
-    every pixel); the caller divides by each pixel's own count."""
-    height, width, _ = accum.shape
-    n = height * width
-    stride = spread_stride(n)
-    for k in prange(n):
-        pixel = k * stride % n
-        py = pixel // width
-        px = pixel - py * width
-        times = multiplier[py, px]
-        for s in range(first_sample * times, last_sample * times):
-            ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_PIXELS, pixel, px, py, s)
-            r, g, b, hit, state = trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, 0,
-                                        max_bounces, state)
-            accum[py, px, 0] += r
-            accum[py, px, 1] += g
-            accum[py, px, 2] += b
-            if hit:
-                accum[py, px, 3] += 1.0
-
-
-@njit(cache=True, parallel=True)
 def inscattered_samples(values, majorants, rows, point_suns, sky, points, directions, phases, counts,
                         seed, first_sample, max_bounces, sums, sums_sq):
     """For point i, add `counts[i]` samples of L_i(points[i], directions[i]) (sample
@@ -229,8 +202,9 @@ def inscattered_samples(values, majorants, rows, point_suns, sky, points, direct
 @njit(cache=True, parallel=True)
 def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit, position, direction):
     """The first real collision along the camera ray of sample index `sample` of
-    every pixel (hit, position, direction), with the random streams of
-    `render_samples`: the points where the RPNN renderer queries the network."""
+    every pixel (hit, position, direction), with the delta-tracked pixels' random
+    streams of rpnn.tracing.image.render_samples: the points where the RPNN renderer
+    queries the network."""
     height, width = hit.shape
     n = height * width
     stride = spread_stride(n)
