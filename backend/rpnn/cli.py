@@ -15,6 +15,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import RpnnError
+from .throughput import tune_for_rendering
 
 
 def _positive_int(text: str) -> int:
@@ -196,6 +197,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    if args.command in ("render", "bench"):
+        tune_for_rendering()  # before the command imports torch
     try:
         if args.command == "render":
             from .commands import render_command
