@@ -37,6 +37,10 @@ def density_at(values, qx, qy, qz):
     ix = int(fx)
     iy = int(fy)
     iz = int(fz)
+    # No corner inside first: half of a descriptor's lookups end here, and testing this
+    # before the interior made its kernel 1.2x faster (docs/rpnn.md, "Process settings").
+    if ix < -1 or iy < -1 or iz < -1 or ix >= nx or iy >= ny or iz >= nz:
+        return 0.0
     tx = qx - fx
     ty = qy - fy
     tz = qz - fz
@@ -46,8 +50,6 @@ def density_at(values, qx, qy, qz):
         c10 = values[ix + 1, iy, iz] * (1.0 - tz) + values[ix + 1, iy, iz + 1] * tz
         c11 = values[ix + 1, iy + 1, iz] * (1.0 - tz) + values[ix + 1, iy + 1, iz + 1] * tz
         return ((c00 * (1.0 - ty) + c01 * ty) * (1.0 - tx) + (c10 * (1.0 - ty) + c11 * ty) * tx)
-    if ix < -1 or iy < -1 or iz < -1 or ix >= nx or iy >= ny or iz >= nz:
-        return 0.0  # no corner inside (descriptor stencils reach far outside)
     total = 0.0
     for corner in range(8):
         i = ix + (corner >> 2)
