@@ -11,9 +11,9 @@ defaults of the process cost it time there:
   training, one small torch op after another, is faster with spinning workers.
 - glibc malloc maps every block above its mmap threshold (128 KiB, adapting up to
   32 MiB) freshly from the kernel and faults it in page by page, on every allocation:
-  a descriptor chunk (44 MB) and the network's activations were. A higher threshold
-  keeps them in the heap, reused from chunk to chunk; the trim threshold keeps freed
-  heap for the next chunk instead of returning it at once.
+  a descriptor chunk (up to 44 MB) was. A higher threshold keeps such blocks in the
+  heap, reused from chunk to chunk; the trim threshold keeps freed heap for the next
+  chunk instead of returning it at once.
 """
 
 from __future__ import annotations
@@ -29,18 +29,14 @@ _M_TRIM_THRESHOLD = -1  # mallopt parameters, <malloc.h>
 _M_MMAP_THRESHOLD = -3
 
 
-def tune_for_rendering() -> list[str]:
-    """Apply both settings where they can still take effect; return what was applied.
-    An OMP_WAIT_POLICY the user set is left alone."""
-    applied = []
+def tune_for_rendering() -> None:
+    """Apply both settings where they can still take effect (the wait policy only
+    before torch is imported; malloc's thresholds only with glibc). An
+    OMP_WAIT_POLICY the user set is left alone."""
     if "torch" not in sys.modules and "OMP_WAIT_POLICY" not in os.environ:
         os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
-        applied.append("OMP_WAIT_POLICY=PASSIVE")
-    if sys.platform.startswith("linux"):
-        libc_name = ctypes.util.find_library("c")
-        libc = ctypes.CDLL(libc_name) if libc_name else None
-        if libc is not None and hasattr(libc, "mallopt") and \
-                libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1 and \
-                libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1:
-            applied.append(f"malloc mmap threshold {MMAP_THRESHOLD >> 20} MiB")
-    return applied
+    libc_name = ctypes.util.find_library("c") if sys.platform.startswith("linux") else None
+    libc = ctypes.CDLL(libc_name) if libc_name else None
+    if libc is not None and hasattr(libc, "mallopt"):
+        libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)
+        libc.mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD)
