@@ -43,12 +43,11 @@ def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces:
     first = done
     args = scene.kernel_arguments()
     cam = camera.packed()
-    every_pixel_once = np.ones((camera.height, camera.width), dtype=np.int64)
     delta_tracked = np.zeros((camera.height, camera.width), dtype=np.bool_)
     start = time.perf_counter()
     while done < samples:
         end = min(samples, done + batch)
-        render_samples(*args, cam, seed, done, end, every_pixel_once, delta_tracked, max_bounces, accum)
+        render_samples(*args, cam, seed, done, end, 1, delta_tracked, max_bounces, accum)
         done = end
         if progress is not None:
             progress(done, samples)

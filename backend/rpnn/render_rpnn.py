@@ -278,12 +278,11 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     network_samples = 0
     started = time.perf_counter()
     plan = plan_direct_samples(scene, seed, direct_samples, adaptive_direct and explicit_bounces > 0)
-    counts = np.full((h, w), plan.count, dtype=np.int64)
     distribution = model.distribution if fallback_paths > 0 else None
     max_bounces = int(model.domain.get("max_bounces", 256))
     for s in range(samples):
         # Scattering orders 1..explicit_bounces + 1 and the sky: the path tracer cut there.
-        render_samples(*args, cam, seed, s, s + 1, counts, plan.forced, explicit_bounces, path_traced)
+        render_samples(*args, cam, seed, s, s + 1, plan.count, plan.forced, explicit_bounces, path_traced)
         hit[:] = False
         camera_collisions(*args, cam, seed, s, hit, position, direction)
         rows_hit, cols_hit = np.nonzero(hit)  # the same row-major order as position[hit]

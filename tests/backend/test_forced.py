@@ -92,12 +92,11 @@ def _passes(forced, scene, max_bounces, samples, passes, seed):
     """Per pass the mean of `samples` samples per pixel, every pixel forced or every one
     delta tracked: (passes, H, W, 4)."""
     args, cam = scene.kernel_arguments(), scene.camera.packed()
-    ones = np.ones((scene.camera.height, scene.camera.width), dtype=np.int64)
-    everywhere = np.full(ones.shape, forced)
+    everywhere = np.full((scene.camera.height, scene.camera.width), forced)
     out = []
     for p in range(passes):
         accum = np.zeros((scene.camera.height, scene.camera.width, 4))
-        render_samples(*args, cam, seed, p * samples, (p + 1) * samples, ones, everywhere, max_bounces, accum)
+        render_samples(*args, cam, seed, p * samples, (p + 1) * samples, 1, everywhere, max_bounces, accum)
         out.append(accum / samples)
     return np.array(out)
 

@@ -56,19 +56,18 @@ def test_spread_order_visits_every_pixel_once_and_splits_the_image_evenly(n):
                 assert abs(np.mean(part < n // 2) - 0.5) < 0.03
 
 
-def test_a_per_pixel_multiplier_takes_that_pixels_consecutive_sample_indices(scene):
-    # Pass [s, s + 1) with multiplier m traces samples [s m, (s + 1) m) of that pixel:
-    # the RPNN renderer's per-pixel counts reuse the path tracer's streams, never a sample twice.
+def test_several_samples_per_pass_take_consecutive_sample_indices(scene):
+    # Pass [s, s + 1) with `times` m traces samples [s m, (s + 1) m) of every pixel: the
+    # RPNN renderer's path-traced samples reuse the path tracer's streams, never a sample twice.
     args, cam = scene.kernel_arguments(), scene.camera.packed()
-    multiplier = (np.arange(16 * 16).reshape(16, 16) % 3 + 1).astype(np.int64)
-    varied = np.zeros((16, 16, 4))
     delta_tracked = np.zeros((16, 16), dtype=np.bool_)
-    render_samples(*args, cam, 5, 2, 3, multiplier, delta_tracked, 32, varied)
     for m in (1, 2, 3):
-        uniform = np.zeros((16, 16, 4))
-        render_samples(*args, cam, 5, 2 * m, 3 * m, np.ones_like(multiplier), delta_tracked, 32, uniform)
-        np.testing.assert_array_equal(varied[multiplier == m], uniform[multiplier == m])
-    assert varied[..., 3].max() > 1.0  # a pixel with several samples in the pass counted them all
+        several = np.zeros((16, 16, 4))
+        render_samples(*args, cam, 5, 2, 3, m, delta_tracked, 32, several)
+        one_each = np.zeros((16, 16, 4))
+        render_samples(*args, cam, 5, 2 * m, 3 * m, 1, delta_tracked, 32, one_each)
+        np.testing.assert_array_equal(several, one_each)
+    assert several[..., 3].max() > 1.0  # a pixel with several samples in the pass counted them all
 
 
 def test_a_render_continued_from_its_first_samples_equals_the_full_render(scene):

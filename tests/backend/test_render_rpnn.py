@@ -70,7 +70,7 @@ def test_an_explicit_bounce_moves_the_second_scattering_order_to_the_path_tracer
     # With L_i = 0 and one explicit bounce the image is the path tracer's first two
     # scattering orders (max_bounces = 1), not one: nothing is dropped or counted twice.
     scene_file, scene = _scene(tmp_path)
-    # The same count everywhere: per-pixel counts are checked on their own below.
+    # Delta tracking everywhere: the plan's forced pixels are checked on their own below.
     rpnn = render_rpnn(scene, _constant_model(0.0), 64, 1, explicit_bounces=1, adaptive_direct=False).rgba
     double = render_path_traced(scene, 512, 2, 1).rgba[..., :3].mean()
     single = render_path_traced(scene, 512, 3, 0).rgba[..., :3].mean()

@@ -14,14 +14,14 @@ from .integrator import STREAM_FORCED, STREAM_PIXELS, camera_ray, spread_stride,
 
 
 @njit(cache=True, parallel=True)
-def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, multiplier, forced,
+def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, times, forced,
                    max_bounces, accum):
-    """Add samples [first_sample, last_sample) x multiplier[y, x] of every pixel into
+    """Add samples [first_sample x times, last_sample x times) of every pixel into
     accum (H, W, 4): RGB radiance and alpha = 1 - transmittance along the camera ray
     (delta tracked: one binary estimate per sample, did the camera ray collide; forced
-    (forced[y, x], one medium only): the ratio-tracked transmittance). The multiplier
-    (H, W) gives some pixels more samples per pass (all ones: the same count for every
-    pixel, 0: none); the caller divides by each pixel's own count."""
+    (forced[y, x], one medium only): the ratio-tracked transmittance). `times` > 1 traces
+    several consecutive sample indices per pass (the RPNN renderer's path-traced samples
+    per network sample); the caller divides by the count."""
     height, width, _ = accum.shape
     n = height * width
     stride = spread_stride(n)
@@ -29,7 +29,6 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
         pixel = k * stride % n
         py = pixel // width
         px = pixel - py * width
-        times = multiplier[py, px]
         for s in range(first_sample * times, last_sample * times):
             if forced[py, px]:
                 ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_FORCED, pixel, px, py, s)
