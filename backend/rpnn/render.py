@@ -9,7 +9,7 @@ from typing import Callable
 import numpy as np
 
 from .scene.build import RenderScene
-from .tracing.image import render_samples
+from .tracing.image import DELTA_TRACKED, SKIPPED, render_samples
 
 # progress(samples_done, samples_total) -> None; raise to cancel (e.g. KeyboardInterrupt).
 Progress = Callable[[int, int], None]
@@ -26,11 +26,15 @@ class RenderResult:
 
 def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces: int,
                        progress: Progress | None = None, batch: int = 1,
-                       previous: tuple[np.ndarray, int] | None = None) -> RenderResult:
+                       previous: tuple[np.ndarray, int] | None = None,
+                       estimators: np.ndarray | None = None) -> RenderResult:
     """Mean of `samples` paths per pixel. Samples are added in passes of `batch`;
     the image depends only on (scene, samples, seed), not on the batching.
     `previous` = (image, m): the render of the first m samples with this seed; only
-    samples m..samples are traced (a reference refined without starting over)."""
+    samples m..samples are traced (a reference refined without starting over).
+    `estimators` (H, W) int8 codes of rpnn.tracing.image: how each pixel is traced
+    (default: delta tracking everywhere, the path tracer's estimator; SKIPPED pixels
+    stay black)."""
     camera = scene.camera
     accum = np.zeros((camera.height, camera.width, 4), dtype=np.float64)
     done = 0
@@ -43,14 +47,19 @@ def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces:
     first = done
     args = scene.kernel_arguments()
     cam = camera.packed()
-    delta_tracked = np.zeros((camera.height, camera.width), dtype=np.bool_)
+    if estimators is None:
+        estimators = np.full((camera.height, camera.width), DELTA_TRACKED, dtype=np.int8)
+    elif estimators.shape != (camera.height, camera.width) or estimators.dtype != np.int8:
+        raise ValueError(f"estimators must be ({camera.height}, {camera.width}) int8 codes, not "
+                         f"{estimators.shape} {estimators.dtype}")
     start = time.perf_counter()
     while done < samples:
         end = min(samples, done + batch)
-        render_samples(*args, cam, seed, done, end, 1, delta_tracked, max_bounces, accum)
+        render_samples(*args, cam, seed, done, end, 1, estimators, max_bounces, accum)
         done = end
         if progress is not None:
             progress(done, samples)
     seconds = time.perf_counter() - start
     # seconds and paths count this call's work only
-    return RenderResult((accum / samples).astype(np.float32), seconds, (samples - first) * camera.width * camera.height)
+    traced = int(np.count_nonzero(estimators != SKIPPED))
+    return RenderResult((accum / samples).astype(np.float32), seconds, (samples - first) * traced)

@@ -14,7 +14,10 @@ they are estimated with different sample counts:
   noise, so splitting them off makes the image converge much faster per second;
 - multiple scattering: per network sample a delta-tracked collision x and the
   network's L_i(x) per sun (L_i is linear in irradiance; each sun gets its own
-  descriptor, the stencil pointing toward it) at unit irradiance.
+  descriptor, the stencil pointing toward it) at unit irradiance. In the pixels that
+  are traced with a forced first scattering, x is that scattering's point instead,
+  weighted by its collision estimate (rpnn.tracing.image.camera_collisions): a query
+  wherever the ray meets density, not on the few rays that collide.
 
 With direct_samples = 1 both terms use the same collisions (the same random
 streams), exactly the paper's estimator.
@@ -64,8 +67,8 @@ from .render import Progress, RenderResult
 from .scene.build import RenderScene
 from .scene.format import SceneFile
 from .tracing.inscatter import estimate_inscattered
-from .tracing.image import render_samples
-from .tracing.integrator import camera_collisions, scatter_onward
+from .tracing.image import DELTA_TRACKED, FORCED, camera_collisions, render_samples
+from .tracing.integrator import scatter_onward
 from .volume.grid import Medium
 
 MODELS = Path(__file__).resolve().parents[2] / "samples" / "models"
@@ -92,7 +95,10 @@ AUTO_BOUNCE_SAMPLES = 128
 # forced rays cost 5.3 ms against 8 delta-tracked ones' 9.9 ms at 0.83x the variance (on
 # cloud 1 2.7x: one rule for both classes keeps the plan simple). In opaque pixels the
 # two are equally efficient and the network's term carries the noise FLIP sees, so they
-# keep delta tracking. Every pixel gets half `direct_samples` (at least 1). A pilot pass
+# keep delta tracking. The forced pixels' network queries are forced too: on cloud 1 10%
+# more queries (7142 -> 7889 per sample) for a halo whose FLIP against a reference with
+# a converged halo falls 0.025 -> 0.007 (docs/rpnn.md, "Forced network queries"). Every
+# pixel gets half `direct_samples` (at least 1). A pilot pass
 # classifies the pixels: THIN_PILOT_SAMPLES camera rays each, all collided: opaque, else
 # forced. Its rays have sample indices from PILOT_FIRST_SAMPLE on, which no image uses,
 # so the classes are independent of the image's samples and every pixel's estimate stays
@@ -225,9 +231,10 @@ def pilot_collisions(scene: RenderScene, seed: int, pilot_samples: int = THIN_PI
     position = np.zeros((camera.height, camera.width, 3))
     direction = np.zeros_like(position)
     collided = np.zeros(hit.shape, dtype=np.int64)
+    delta_tracked, weight = np.zeros_like(hit), np.zeros(hit.shape)
     args, cam = scene.kernel_arguments(), camera.packed()
     for k in range(pilot_samples):
-        camera_collisions(*args, cam, seed, PILOT_FIRST_SAMPLE + k, hit, position, direction)
+        camera_collisions(*args, cam, seed, PILOT_FIRST_SAMPLE + k, delta_tracked, hit, position, direction, weight)
         collided += hit
     return collided
 
@@ -238,6 +245,11 @@ class DirectSamplePlan:
     traced with a forced first scattering."""
     count: int
     forced: np.ndarray
+
+    @property
+    def estimators(self) -> np.ndarray:
+        """The pixels' estimator codes for render_samples."""
+        return np.where(self.forced, FORCED, DELTA_TRACKED).astype(np.int8)
 
 
 def plan_direct_samples(scene: RenderScene, seed: int, direct_samples: int, adaptive: bool = True) -> DirectSamplePlan:
@@ -274,20 +286,22 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     hit = np.zeros((h, w), dtype=np.bool_)
     position = np.zeros((h, w, 3))
     direction = np.zeros((h, w, 3))
+    collision_weight = np.zeros((h, w))
     fell_back = np.zeros((h, w))
     network_samples = 0
     started = time.perf_counter()
     plan = plan_direct_samples(scene, seed, direct_samples, adaptive_direct and explicit_bounces > 0)
     distribution = model.distribution if fallback_paths > 0 else None
     max_bounces = int(model.domain.get("max_bounces", 256))
+    estimators = plan.estimators
     for s in range(samples):
         # Scattering orders 1..explicit_bounces + 1 and the sky: the path tracer cut there.
-        render_samples(*args, cam, seed, s, s + 1, plan.count, plan.forced, explicit_bounces, path_traced)
+        render_samples(*args, cam, seed, s, s + 1, plan.count, estimators, explicit_bounces, path_traced)
         hit[:] = False
-        camera_collisions(*args, cam, seed, s, hit, position, direction)
+        camera_collisions(*args, cam, seed, s, plan.forced, hit, position, direction, collision_weight)
         rows_hit, cols_hit = np.nonzero(hit)  # the same row-major order as position[hit]
         points, views = position[hit], direction[hit]
-        weight = np.tile(albedo, (len(points), 1))
+        weight = albedo * collision_weight[hit][:, None]
         if explicit_bounces > 0:
             onward = np.zeros(len(points), dtype=np.bool_)
             points_on, views_on, throughput = np.zeros_like(points), np.zeros_like(points), np.zeros_like(points)

@@ -7,7 +7,7 @@ from numba import njit
 
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
-from rpnn.tracing.image import render_samples
+from rpnn.tracing.image import DELTA_TRACKED, FORCED, SKIPPED, render_samples
 from rpnn.rng import seed_state
 from rpnn.tracing.medium import (density_at, majorant_depth, ratio_tracked_collision, to_array_direction,
                                  to_array_space)
@@ -92,7 +92,7 @@ def _passes(forced, scene, max_bounces, samples, passes, seed):
     """Per pass the mean of `samples` samples per pixel, every pixel forced or every one
     delta tracked: (passes, H, W, 4)."""
     args, cam = scene.kernel_arguments(), scene.camera.packed()
-    everywhere = np.full((scene.camera.height, scene.camera.width), forced)
+    everywhere = np.full((scene.camera.height, scene.camera.width), FORCED if forced else DELTA_TRACKED, dtype=np.int8)
     out = []
     for p in range(passes):
         accum = np.zeros((scene.camera.height, scene.camera.width, 4))
@@ -137,3 +137,24 @@ def test_forced_first_scattering_agrees_with_delta_tracking(tmp_path, density, m
         per_sample = {name: image[:, thin, channels].var(0).sum() * samples
                       for name, image, samples in (("delta", delta, delta_samples), ("forced", forced, forced_samples))}
         assert per_sample["forced"] < 0.5 * per_sample["delta"]
+
+
+def test_mixed_estimators_equal_the_single_estimator_images_pixel_by_pixel(tmp_path):
+    # `rpnn bench rpnn` builds its references from a kept delta-tracked image and the
+    # forced one of the halo pixels only: that is the image traced with both codes at
+    # once only if a pixel's samples never depend on the other pixels' estimators.
+    scene = _scene(tmp_path)
+    args, cam = scene.kernel_arguments(), scene.camera.packed()
+    shape = (scene.camera.height, scene.camera.width)
+    codes = np.random.default_rng(1).integers(0, 3, shape).astype(np.int8)  # every code, scattered
+    images = {}
+    for name, estimators in (("mixed", codes), ("delta", np.full(shape, DELTA_TRACKED, dtype=np.int8)),
+                             ("forced", np.full(shape, FORCED, dtype=np.int8))):
+        accum = np.full(shape + (4,), 0.25)  # skipped pixels keep what they hold
+        render_samples(*args, cam, 7, 0, 8, 1, estimators, 1, accum)
+        images[name] = accum
+    mixed = images["mixed"]
+    np.testing.assert_array_equal(mixed[codes == DELTA_TRACKED], images["delta"][codes == DELTA_TRACKED])
+    np.testing.assert_array_equal(mixed[codes == FORCED], images["forced"][codes == FORCED])
+    np.testing.assert_array_equal(mixed[codes == SKIPPED], 0.25)
+    assert not np.array_equal(images["delta"], images["forced"])  # the two estimators' images differ

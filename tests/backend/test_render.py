@@ -12,7 +12,7 @@ from rpnn.render import render_path_traced
 from rpnn.scene.build import build_render_scene, object_space_density_factor
 from rpnn.scene.format import load_scene_file
 from rpnn.tracing import integrator
-from rpnn.tracing.image import render_samples
+from rpnn.tracing.image import DELTA_TRACKED, render_samples
 from scenes import box_matrix, perspective_camera, scene_dict, write_grid, write_scene
 
 
@@ -60,7 +60,7 @@ def test_several_samples_per_pass_take_consecutive_sample_indices(scene):
     # Pass [s, s + 1) with `times` m traces samples [s m, (s + 1) m) of every pixel: the
     # RPNN renderer's path-traced samples reuse the path tracer's streams, never a sample twice.
     args, cam = scene.kernel_arguments(), scene.camera.packed()
-    delta_tracked = np.zeros((16, 16), dtype=np.bool_)
+    delta_tracked = np.full((16, 16), DELTA_TRACKED, dtype=np.int8)
     for m in (1, 2, 3):
         several = np.zeros((16, 16, 4))
         render_samples(*args, cam, 5, 2, 3, m, delta_tracked, 32, several)

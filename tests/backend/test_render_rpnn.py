@@ -132,6 +132,42 @@ def test_forced_scattering_keeps_every_region_unbiased(tmp_path):
     assert paper.paths == 4 * 8 * plan.forced.size
 
 
+def test_forced_pixels_query_the_network_at_their_forced_scattering(tmp_path):
+    # With one explicit bounce and a constant L_i = c the network's term is albedo^2 x
+    # irradiance x c x the probability that the camera ray and its bounce both collide.
+    # In the pixels the plan forces the query is at the forced first scattering, weighted
+    # by its collision estimate sum(w): per region the same expectation as delta-tracked
+    # queries everywhere (|z| < 4 over independent passes; leaving out the weight makes
+    # the thin pixels' term several times too bright), and in the thin pixels, where
+    # few delta-tracked camera rays collide at all, far less noise per sample.
+    scene_file, scene = _scene(tmp_path, phase={"type": "henyey_greenstein", "g": 0.0})
+    plan = plan_direct_samples(scene, 1, 2)
+
+    def network_term(adaptive: bool, samples: int, seed: int) -> np.ndarray:
+        # The same seeds with and without the prediction: the difference is exactly its term.
+        images = [render_rpnn(scene, _constant_model(c), samples, seed, direct_samples=2, explicit_bounces=1,
+                              adaptive_direct=adaptive).rgba[..., 0] for c in (0.0, 0.1)]
+        return images[1] - images[0]
+
+    passes, forced_samples, delta_samples = 8, 32, 128
+    forced = np.array([network_term(True, forced_samples, 100 + p) for p in range(passes)])
+    delta = np.array([network_term(False, delta_samples, 200 + p) for p in range(passes)])
+    alpha = render_path_traced(scene, 512, 9, 0).rgba[..., 3]  # independent of both
+    thin = plan.forced & (alpha < 0.2)
+    regions = {"opaque": ~plan.forced, "edges": plan.forced & ~thin, "thin": thin}
+    assert delta[:, thin].sum(1).mean() > 0.005 * delta.sum((1, 2)).mean()  # the thin pixels have light to check
+    for name, region in regions.items():
+        assert region.sum() >= 20, name
+        f, d = forced[:, region].sum(1), delta[:, region].sum(1)
+        z = (f.mean() - d.mean()) / np.sqrt(f.var(ddof=1) / passes + d.var(ddof=1) / passes)
+        assert abs(z) < 4.0, (name, z)
+    per_sample = {name: image[:, thin].var(0, ddof=1).sum() * samples
+                  for name, image, samples in (("forced", forced, forced_samples), ("delta", delta, delta_samples))}
+    # Summed over the thin pixels (0.56 here; eight passes underrate delta tracking's
+    # heavy-tailed variance, so the true ratio is lower).
+    assert per_sample["forced"] < 0.7 * per_sample["delta"], per_sample
+
+
 def test_auto_explicit_bounces_switch_to_one_at_the_documented_sample_count(tmp_path, capsys):
     values = cumulus(CloudShape(resolution=32, noise_octaves=3), seed=5)
     path = write_scene(tmp_path, scene_dict(

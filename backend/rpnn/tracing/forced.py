@@ -42,6 +42,17 @@ CANDIDATES = 16
 
 
 @njit(cache=True)
+def forced_collision(values, majorant, row, ox, oy, oz, dx, dy, dz, state):
+    """The forced first scattering's point on the ray from o toward d through one
+    medium: (sum(w), distance of the kept point, the walk's transmittance estimate,
+    state); sum(w) = 0 where the ray meets no density (no point kept)."""
+    depth = majorant_depth(values, majorant, row, ox, oy, oz, dx, dy, dz)
+    if depth <= 0.0:
+        return 0.0, 0.0, 1.0, state
+    return ratio_tracked_collision(values, majorant, row, ox, oy, oz, dx, dy, dz, max(1.0, CANDIDATES / depth), state)
+
+
+@njit(cache=True)
 def forced_trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, max_bounces, state):
     """Radiance along the camera ray from o toward d, scattering orders 1..max_bounces + 1
     and the sky as `trace` counts them, with a forced first scattering in medium 0:
@@ -50,29 +61,25 @@ def forced_trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, max
     r = 0.0
     g = 0.0
     b = 0.0
-    through = 1.0
-    depth = majorant_depth(values[0], majorants[0], row, ox, oy, oz, dx, dy, dz)
-    if depth > 0.0:
-        total, t, through, state = ratio_tracked_collision(values[0], majorants[0], row, ox, oy, oz, dx, dy, dz,
-                                                           max(1.0, CANDIDATES / depth), state)
-        if total > 0.0:
-            x = ox + t * dx
-            y = oy + t * dy
-            z = oz + t * dz
-            phase = row[PHASE_START:PHASE_START + PHASE_PARAMS]
-            if suns.shape[0] > 0:
-                sr, sg, sb, state = direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state)
-                r += sr
-                g += sg
-                b += sb
-            if max_bounces > 0 or sky[0] != 0.0 or sky[1] != 0.0 or sky[2] != 0.0:
-                ex, ey, ez, state = phase_sample_direction(phase, dx, dy, dz, state)
-                lr, lg, lb, _, state = trace(values, majorants, rows, suns, sky, x, y, z, ex, ey, ez, 1, max_bounces,
-                                             state)
-                r += lr
-                g += lg
-                b += lb
-            r *= total * row[ALBEDO_START]
-            g *= total * row[ALBEDO_START + 1]
-            b *= total * row[ALBEDO_START + 2]
+    total, t, through, state = forced_collision(values[0], majorants[0], row, ox, oy, oz, dx, dy, dz, state)
+    if total > 0.0:
+        x = ox + t * dx
+        y = oy + t * dy
+        z = oz + t * dz
+        phase = row[PHASE_START:PHASE_START + PHASE_PARAMS]
+        if suns.shape[0] > 0:
+            sr, sg, sb, state = direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state)
+            r += sr
+            g += sg
+            b += sb
+        if max_bounces > 0 or sky[0] != 0.0 or sky[1] != 0.0 or sky[2] != 0.0:
+            ex, ey, ez, state = phase_sample_direction(phase, dx, dy, dz, state)
+            lr, lg, lb, _, state = trace(values, majorants, rows, suns, sky, x, y, z, ex, ey, ez, 1, max_bounces,
+                                         state)
+            r += lr
+            g += lg
+            b += lb
+        r *= total * row[ALBEDO_START]
+        g *= total * row[ALBEDO_START + 1]
+        b *= total * row[ALBEDO_START + 2]
     return r + through * sky[0], g + through * sky[1], b + through * sky[2], 1.0 - through, state

@@ -1,25 +1,38 @@
-"""Image samples: every pixel's camera rays, their radiance and coverage.
+"""Image samples: every pixel's camera rays, their radiance and coverage, and the
+points along them where the RPNN renderer queries its network.
 
 The path tracer's images and the RPNN renderer's path-traced orders come from here.
-A pixel is traced either by delta tracking (`trace`, the path tracer's own estimator)
-or, where `forced` marks it, with a forced first scattering (rpnn.tracing.forced:
-the RPNN renderer's pixels that the cloud does not cover fully). Each has its own
-random stream, so marking pixels never changes another pixel's samples.
+Each pixel has an estimator code: DELTA_TRACKED (`trace`, the path tracer's own
+estimator), FORCED, a forced first scattering (rpnn.tracing.forced: the pixels that
+the cloud does not cover fully, in the RPNN renderer and in `rpnn bench rpnn`'s
+references), or SKIPPED (not traced). Each pixel and estimator has its own random
+stream, so choosing one pixel's estimator never changes another pixel's samples: an
+image traced with several codes equals, pixel by pixel, the images traced with one
+code each.
 """
+
+import math
 
 from numba import njit, prange
 
-from .forced import forced_trace
-from .integrator import STREAM_FORCED, STREAM_PIXELS, camera_ray, spread_stride, trace
+from .forced import forced_collision, forced_trace
+from .integrator import (STREAM_FORCED, STREAM_FORCED_QUERIES, STREAM_PIXELS, camera_ray, sample_collision,
+                         spread_stride, trace)
+
+# Estimator codes of render_samples' pixels (int8).
+DELTA_TRACKED = 0
+FORCED = 1
+SKIPPED = 2
 
 
 @njit(cache=True, parallel=True)
-def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, times, forced,
+def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, times, estimators,
                    max_bounces, accum):
     """Add samples [first_sample x times, last_sample x times) of every pixel into
-    accum (H, W, 4): RGB radiance and alpha = 1 - transmittance along the camera ray
-    (delta tracked: one binary estimate per sample, did the camera ray collide; forced
-    (forced[y, x], one medium only): the ratio-tracked transmittance). `times` > 1 traces
+    accum (H, W, 4): RGB radiance and alpha = 1 - transmittance along the camera ray,
+    by the pixel's estimator (estimators[y, x]): DELTA_TRACKED, one binary estimate per
+    sample, did the camera ray collide; FORCED (one medium only), the ratio-tracked
+    transmittance; SKIPPED pixels are left as they are. `times` > 1 traces
     several consecutive sample indices per pass (the RPNN renderer's path-traced samples
     per network sample); the caller divides by the count."""
     height, width, _ = accum.shape
@@ -29,8 +42,11 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
         pixel = k * stride % n
         py = pixel // width
         px = pixel - py * width
+        estimator = estimators[py, px]
+        if estimator == SKIPPED:
+            continue
         for s in range(first_sample * times, last_sample * times):
-            if forced[py, px]:
+            if estimator == FORCED:
                 ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_FORCED, pixel, px, py, s)
                 r, g, b, alpha, state = forced_trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz,
                                                      max_bounces, state)
@@ -43,3 +59,41 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
             accum[py, px, 1] += g
             accum[py, px, 2] += b
             accum[py, px, 3] += alpha
+
+
+@njit(cache=True, parallel=True)
+def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, forced, hit, position, direction,
+                      weight):
+    """Where the camera ray of sample index `sample` of every pixel scatters: the points
+    where the RPNN renderer queries the network (hit, position, and the ray's direction).
+    A delta-tracked pixel takes the first real collision, with render_samples' random
+    streams, and weight 1; a `forced` pixel (one medium only) the forced first
+    scattering's point (rpnn.tracing.forced) on a stream of its own, hit wherever the
+    ray meets density, with weight sum(w), its estimate of the ray's collision
+    probability. Either way weight x f(point), summed over hits, estimates the integral
+    of sigma_t T f along the ray."""
+    height, width = hit.shape
+    n = height * width
+    stride = spread_stride(n)
+    for k in prange(n):
+        pixel = k * stride % n
+        py = pixel // width
+        px = pixel - py * width
+        if forced[py, px]:
+            ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_FORCED_QUERIES, pixel, px, py, sample)
+            total, t, _, state = forced_collision(values[0], majorants[0], rows[0], ox, oy, oz, dx, dy, dz, state)
+            collided = total > 0.0
+            weight[py, px] = total
+        else:
+            ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_PIXELS, pixel, px, py, sample)
+            t, m, state = sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, math.inf, state)
+            collided = m >= 0
+            weight[py, px] = 1.0
+        hit[py, px] = collided
+        if collided:
+            position[py, px, 0] = ox + t * dx
+            position[py, px, 1] = oy + t * dy
+            position[py, px, 2] = oz + t * dz
+            direction[py, px, 0] = dx
+            direction[py, px, 1] = dy
+            direction[py, px, 2] = dz

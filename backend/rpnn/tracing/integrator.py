@@ -32,12 +32,14 @@ from .medium import sample_free_flight, transmittance
 
 # Random streams: separate seeds for image pixels, for L_i query points, for the
 # RPNN renderer's explicit bounces, for the shifts of its stratified first bounce and for
-# its forced first scatterings in thin pixels (rpnn.tracing.forced).
+# its forced first scatterings in thin pixels (rpnn.tracing.forced), path-traced and
+# network queries apart.
 STREAM_PIXELS = 0
 STREAM_INSCATTER = 1
 STREAM_BOUNCES = 2
 STREAM_STRATA = 3
 STREAM_FORCED = 4
+STREAM_FORCED_QUERIES = 5
 # The R2 rank-1 lattice (Roberts 2018): sample k of a stratum sits at frac(k * ALPHA +
 # shift), which spreads any number of consecutive samples evenly over [0, 1)^2.
 _PLASTIC = 1.324717957244746
@@ -197,31 +199,6 @@ def inscattered_samples(values, majorants, rows, point_suns, sky, points, direct
             sums_sq[i, 0] += r * r
             sums_sq[i, 1] += g * g
             sums_sq[i, 2] += b * b
-
-
-@njit(cache=True, parallel=True)
-def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, hit, position, direction):
-    """The first real collision along the camera ray of sample index `sample` of
-    every pixel (hit, position, direction), with the delta-tracked pixels' random
-    streams of rpnn.tracing.image.render_samples: the points where the RPNN renderer
-    queries the network."""
-    height, width = hit.shape
-    n = height * width
-    stride = spread_stride(n)
-    for k in prange(n):
-        pixel = k * stride % n
-        py = pixel // width
-        px = pixel - py * width
-        ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_PIXELS, pixel, px, py, sample)
-        t, m, state = sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, math.inf, state)
-        hit[py, px] = m >= 0
-        if m >= 0:
-            position[py, px, 0] = ox + t * dx
-            position[py, px, 1] = oy + t * dy
-            position[py, px, 2] = oz + t * dz
-            direction[py, px, 0] = dx
-            direction[py, px, 1] = dy
-            direction[py, px, 2] = dz
 
 
 @njit(cache=True, parallel=True)
