@@ -10,15 +10,19 @@ import pytest
 
 from rpnn.bench.chart import BUNDLED, _speedup, scene_entry, summary_table
 from rpnn.bench.common import cached_reference, converged_rung, reference_noise
-from rpnn.bench.rpnn import flip_noise_free, halo_brightness, reference_noise_flip, summarize
+from rpnn.bench.rpnn import converged_reference, flip_noise_free, halo_brightness, reference_noise_flip, summarize
 from rpnn.bench.flicker import frame_scene, temporal_noise
 from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
 from rpnn.cli import main
 from rpnn.compare import flip_exposures, hdr_flip
-from rpnn.render import RenderResult
-from rpnn.render_rpnn import MODELS
+from rpnn.render import RenderResult, render_path_traced
+from rpnn.render_rpnn import MODELS, THIN_PILOT_SAMPLES, pilot_collisions
+from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
+from rpnn.tracing.image import DELTA_TRACKED, FORCED
+from rpnn.volume.procedural import CloudShape, cumulus
 from rpnn.volume.vdb import read_float_grid
+from scenes import box_matrix, perspective_camera, scene_dict, write_grid, write_scene
 
 
 def test_bundled_benchmark_scenes_are_what_the_generator_writes(tmp_path):
@@ -183,6 +187,28 @@ def test_references_are_kept_and_continued_to_more_samples(tmp_path):
         seconds_file.unlink()
     assert cached_reference({"scene": 1}, 16, render, tmp_path, "x")[1] is None
     assert cached_reference({"scene": 1}, 32, render, tmp_path, "x")[1] is None
+
+
+def test_the_reference_is_the_path_tracer_forced_where_a_pilot_ray_missed(tmp_path):
+    values = cumulus(CloudShape(resolution=32, noise_octaves=3), seed=5)
+    data = scene_dict(str(write_grid(tmp_path, values)), box_matrix(2.0, 32), density=40.0,
+                      camera=perspective_camera((0, -4.5, 0), (24, 18), focal_length_mm=80.0))
+    scene = build_render_scene(load_scene_file(write_scene(tmp_path, data)))
+    out = tmp_path / "out"
+    out.mkdir()
+    reference, seconds = converged_reference(scene, {"scene": 1}, 16, 3, out, "x")
+    halo = pilot_collisions(scene, 3) < THIN_PILOT_SAMPLES
+    assert 0 < halo.sum() < halo.size
+    both = render_path_traced(scene, 16, 3, 256, estimators=np.where(halo, FORCED, DELTA_TRACKED).astype(np.int8))
+    np.testing.assert_array_equal(reference, both.rgba)
+    delta = render_path_traced(scene, 16, 3, 256).rgba
+    assert not np.array_equal(reference[halo], delta[halo])
+    assert seconds > 0 and (out / "x_reference.png").exists()
+    kept = sorted(p.name for p in out.glob("*.exr"))
+    assert len(kept) == 2  # the delta-tracked frame and the forced halo, each kept for the next run
+    again, _ = converged_reference(scene, {"scene": 1}, 16, 3, out, "x")
+    np.testing.assert_array_equal(again, reference)
+    assert sorted(p.name for p in out.glob("*.exr")) == kept
 
 
 def test_reference_noise_flip_grows_with_the_noise_and_vanishes_without():

@@ -80,7 +80,7 @@ def converged_rung(series: list[dict], metric: str, tolerance: float = 1.1) -> d
 
 def cached_reference(key: object, samples: int,
                      render: Callable[[int, tuple[np.ndarray, int] | None], RenderResult], out: Path,
-                     name: str) -> tuple[np.ndarray, float | None]:
+                     name: str, preview: bool = True) -> tuple[np.ndarray, float | None]:
     """A converged reference of `samples` spp and the seconds spent rendering it, kept
     in OUT as NAME_reference_KEY_Nspp.exr (+ .seconds). KEY hashes `key`: everything
     but the sample count that determines the image, as JSON data (scene, seed, bounce
@@ -88,7 +88,7 @@ def cached_reference(key: object, samples: int,
     kept ones, and asking for more samples than a kept reference has continues the
     largest one: render(samples, (image, its samples)) traces only the missing samples
     (rpnn.render.render_path_traced's `previous`). The time is None when a reference
-    it builds on was kept without one."""
+    it builds on was kept without one. `preview` writes NAME_reference.png of a new one."""
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
     stem = f"{name}_reference_{digest}"
 
@@ -110,5 +110,6 @@ def cached_reference(key: object, samples: int,
         with atomic_path(path.with_suffix(".seconds")) as tmp:
             tmp.write_text(f"{seconds}\n")
     write_exr(path, result.rgba)
-    write_png(out / f"{name}_reference.png", to_srgb8(result.rgba[..., :3]))
+    if preview:
+        write_png(out / f"{name}_reference.png", to_srgb8(result.rgba[..., :3]))
     return result.rgba, seconds

@@ -3,8 +3,9 @@
 Validation scenes are procedural cumulus clouds from seeds disjoint from all training
 data (optical size fixed by --cloud-size-mfp), framed by a camera from the side, a sun from a
 random upper direction, no sky (the RPNN does not model sky in-scattering). For each
-scene: a converged path-traced reference; every model at a ladder of samples per
-pixel; our path tracer at a ladder. Error is relMSE (eps 0.01) and mean HDR-FLIP
+scene: a converged path-traced reference (converged_reference: delta tracked where the
+cloud covers a pixel, a forced first scattering in its halo and edges); every model at
+a ladder of samples per pixel; our path tracer (delta tracked) at a ladder. Error is relMSE (eps 0.01) and mean HDR-FLIP
 against the reference. The speed-up is the path tracer's time to reach the RPNN's
 converged error over the RPNN's time there, both errors taken against the noise-free
 image: a relMSE against the reference is the image's own error plus the reference's
@@ -35,9 +36,14 @@ would move the measured FLIP.
 halo_brightness is the image's brightness over the reference's in the thin halo
 around the cloud (reference alpha below 0.01, half the frame): a biased network shows
 there first, since few training points come from such thin regions.
+The reference-noise estimates (reference_noise_relmse, reference_noise_flip,
+flip_noise_free) model the reference's noise as the delta-tracked path tracer's at the
+reference's sample count; in the forced pixels it is lower (a quarter to a half per
+sample), so there they overstate it.
 Writes bench_rpnn.csv, bench_rpnn.json and one error-vs-time PNG per scene. References
-are kept in OUT (NAME_reference_KEY_Nspp.exr, KEY a hash of the scene and seed) and
-reused by later runs into the same folder, or continued when more samples are asked for.
+are kept in OUT (NAME_reference_KEY_Nspp.exr and NAME_halo_reference_KEY_Nspp.exr, KEY a
+hash of the scene and seed) and reused by later runs into the same folder, or continued
+when more samples are asked for.
 """
 
 from __future__ import annotations
@@ -58,9 +64,10 @@ from ..errors import RpnnError
 from ..image_io import to_srgb8, write_png
 from ..model_io import load_model
 from ..render import RenderResult, render_path_traced
-from ..render_rpnn import MODELS, check_domain, render_rpnn
-from ..scene.build import build_render_scene
+from ..render_rpnn import MODELS, THIN_PILOT_SAMPLES, check_domain, pilot_collisions, render_rpnn
+from ..scene.build import RenderScene, build_render_scene
 from ..scene.format import parse_scene
+from ..tracing.image import FORCED, SKIPPED
 from ..volume.procedural import CloudShape, cumulus
 from ..volume.vdb import write_float_grid
 from .common import cached_reference, converged_rung, error_without_reference_noise, reference_noise
@@ -98,6 +105,34 @@ def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float,
                    "camera_to_world": [[1, 0, 0, 0], [0, 0, -1, -3.0], [0, 1, 0, 0], [0, 0, 0, 1]]},
         "render": {"method": "path_trace", "samples": samples, "seed": 0, "max_bounces": 256},
     }
+
+
+def converged_reference(scene: RenderScene, key: object, samples: int, seed: int, out: Path,
+                        name: str) -> tuple[np.ndarray, float | None]:
+    """The reference: the path tracer at `samples` spp, delta tracked where all of a
+    pilot's rays collided (rpnn.render_rpnn.pilot_collisions, with this seed: sample
+    indices no image uses) and with a forced first scattering (rpnn.tracing.forced)
+    everywhere else, the halo and edges, where delta tracking's 16384 rays leave sparse
+    hits and black pixels the cloud does reach (docs/rpnn.md, "Forced network queries
+    and a converged halo"). Both estimators are unbiased, so each pixel is. Kept as two images
+    (cached_reference): the delta-tracked one of the whole frame, which is what earlier
+    benches compared against, and the forced one of the other pixels only; every pixel's
+    samples are its own, so their combination is exactly the image traced with both
+    estimators at once (tested). The seconds are the two renders' together, None when
+    either was kept without its time."""
+    halo = pilot_collisions(scene, seed) < THIN_PILOT_SAMPLES
+    estimators = np.where(halo, FORCED, SKIPPED).astype(np.int8)
+    delta, delta_seconds = cached_reference(
+        key, samples, lambda spp, previous: render_path_traced(scene, spp, seed, 256, previous=previous),
+        out, name, preview=False)
+    forced, forced_seconds = cached_reference(
+        [key, "forced where a pilot ray missed"], samples,
+        lambda spp, previous: render_path_traced(scene, spp, seed, 256, previous=previous, estimators=estimators),
+        out, f"{name}_halo", preview=False)
+    reference = np.where(halo[..., None], forced, delta)
+    write_png(out / f"{name}_reference.png", to_srgb8(reference[..., :3]))
+    seconds = None if delta_seconds is None or forced_seconds is None else delta_seconds + forced_seconds
+    return reference, seconds
 
 
 def _plot(rows: list[dict], scene: str, path: Path) -> None:
@@ -264,10 +299,8 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             # scene's name (its index), the rest of the scene from the data.
             volumes = [{k: v for k, v in vol.items() if k != "vdb"} for vol in data["volumes"]]
             key = [{**data, "volumes": volumes, "render": None}, REFERENCE_SEED + index]
-            reference, seconds = cached_reference(
-                key, args.reference_samples,
-                lambda spp, previous: render_path_traced(scene, spp, REFERENCE_SEED + index, 256, previous=previous),
-                out, name)
+            reference, seconds = converged_reference(scene, key, args.reference_samples, REFERENCE_SEED + index, out,
+                                                     name)
             took = f"{seconds:.0f} s of rendering" if seconds is not None else "render time not kept"
             print(f"{name}: reference {args.reference_samples} spp ({took})", flush=True)
 
