@@ -97,8 +97,8 @@ AUTO_BOUNCE_SAMPLES = 128
 # two are equally efficient and the network's term carries the noise FLIP sees, so they
 # keep delta tracking. The forced pixels' network queries are forced too: on cloud 1 10%
 # more queries (7142 -> 7889 per sample) for a halo whose FLIP against a reference with
-# a converged halo falls 0.025 -> 0.007 (docs/rpnn.md, "Forced network queries"). Every
-# pixel gets half `direct_samples` (at least 1). A pilot pass
+# a converged halo falls 0.025 -> 0.007 (docs/rpnn.md, "Forced network queries and a
+# converged halo"). Every pixel gets half `direct_samples` (at least 1). A pilot pass
 # classifies the pixels: THIN_PILOT_SAMPLES camera rays each, all collided: opaque, else
 # forced. Its rays have sample indices from PILOT_FIRST_SAMPLE on, which no image uses,
 # so the classes are independent of the image's samples and every pixel's estimate stays
@@ -107,10 +107,10 @@ AUTO_BOUNCE_SAMPLES = 128
 # measurements are unchanged).
 THIN_PILOT_SAMPLES = 16
 PILOT_FIRST_SAMPLE = 1 << 40
-# The default width: the smallest shipped model that meets the accuracy targets in
-# `rpnn bench rpnn` (the most accurate by relMSE if none does): k6-w64, the most
-# accurate with one explicit bounce, what final renders use, and with the paper's
-# estimator; see samples/models/README.md.
+# The default width: the smallest width whose shipped models all meet the accuracy
+# targets in `rpnn bench rpnn` with one explicit bounce, what final renders use (k7-w32
+# misses cloud 1's FLIP); k6-w64 is the most accurate by relMSE with either estimator.
+# See samples/models/README.md.
 DEFAULT_WIDTH = 64
 
 
