@@ -9,7 +9,7 @@ from typing import Callable
 import numpy as np
 
 from .scene.build import RenderScene
-from .tracing.image import DELTA_TRACKED, SKIPPED, render_samples
+from .tracing.image import DELTA_TRACKED, FORCED, SKIPPED, render_samples
 
 # progress(samples_done, samples_total) -> None; raise to cancel (e.g. KeyboardInterrupt).
 Progress = Callable[[int, int], None]
@@ -29,12 +29,14 @@ def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces:
                        previous: tuple[np.ndarray, int] | None = None,
                        estimators: np.ndarray | None = None) -> RenderResult:
     """Mean of `samples` paths per pixel. Samples are added in passes of `batch`;
-    the image depends only on (scene, samples, seed), not on the batching.
+    the image depends only on (scene, samples, seed, estimators), not on the batching.
     `previous` = (image, m): the render of the first m samples with this seed; only
     samples m..samples are traced (a reference refined without starting over).
     `estimators` (H, W) int8 codes of rpnn.tracing.image: how each pixel is traced
     (default: delta tracking everywhere, the path tracer's estimator; SKIPPED pixels
-    stay black)."""
+    are not traced: black, or what `previous` holds there scaled by m / samples, so a
+    continuation takes the codes its previous image was traced with; FORCED pixels
+    need a scene of one volume)."""
     camera = scene.camera
     accum = np.zeros((camera.height, camera.width, 4), dtype=np.float64)
     done = 0
@@ -52,6 +54,8 @@ def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces:
     elif estimators.shape != (camera.height, camera.width) or estimators.dtype != np.int8:
         raise ValueError(f"estimators must be ({camera.height}, {camera.width}) int8 codes, not "
                          f"{estimators.shape} {estimators.dtype}")
+    if len(scene.media) != 1 and np.any(estimators == FORCED):
+        raise ValueError(f"a forced first scattering traces one volume, the scene has {len(scene.media)}")
     start = time.perf_counter()
     while done < samples:
         end = min(samples, done + batch)

@@ -1,7 +1,8 @@
 """The RPNN renderer (Kallweit et al. 2017, sec. 6).
 
 The image is albedo x (direct sun + sum over suns of the network's L_i x that sun's
-irradiance) at delta-tracked collisions along camera rays, plus the sky where they
+irradiance) at collisions along camera rays (delta tracked; with explicit bounces,
+forced where the cloud does not cover a pixel fully, below), plus the sky where they
 escape. The two terms are expectations over the same collision distribution, so
 they are estimated with different sample counts:
 
@@ -24,7 +25,8 @@ streams), exactly the paper's estimator.
 
 Explicit bounces (`explicit_bounces` = n > 0): the network is queried n
 phase-sampled, delta-tracked scatterings further along the path (at x_{n+1}, seen
-along the ray that reached it, weighted by the albedos on the way), and the
+along the ray that reached it, weighted by the albedos on the way and, in forced
+pixels, the first collision's weight), and the
 path-traced term covers scattering orders 1..n+1 (max_bounces = n). Under a black sky
 this estimates the same image (with sky light it adds the sky's orders 2..n+1, which
 n = 0 lacks): it only moves the orders the network predicts later along the path,
@@ -231,12 +233,19 @@ def pilot_collisions(scene: RenderScene, seed: int, pilot_samples: int = THIN_PI
     position = np.zeros((camera.height, camera.width, 3))
     direction = np.zeros_like(position)
     collided = np.zeros(hit.shape, dtype=np.int64)
-    delta_tracked, weight = np.zeros_like(hit), np.zeros(hit.shape)
+    none_forced, weight = np.zeros_like(hit), np.zeros(hit.shape)
     args, cam = scene.kernel_arguments(), camera.packed()
     for k in range(pilot_samples):
-        camera_collisions(*args, cam, seed, PILOT_FIRST_SAMPLE + k, delta_tracked, hit, position, direction, weight)
+        camera_collisions(*args, cam, seed, PILOT_FIRST_SAMPLE + k, none_forced, hit, position, direction, weight)
         collided += hit
     return collided
+
+
+def pixels_to_force(scene: RenderScene, seed: int) -> np.ndarray:
+    """(H, W) bool: the pixels where any of the pilot's rays missed the cloud (its halo
+    and edges), traced with a forced first scattering by the renderer's plan and by
+    `rpnn bench rpnn`'s references."""
+    return pilot_collisions(scene, seed) < THIN_PILOT_SAMPLES
 
 
 @dataclass
@@ -257,7 +266,7 @@ def plan_direct_samples(scene: RenderScene, seed: int, direct_samples: int, adap
     collision): half `direct_samples` (at least 1) everywhere, forced where any pilot
     ray missed the cloud; else direct_samples everywhere, delta tracked."""
     if adaptive and direct_samples > 1:
-        return DirectSamplePlan(max(1, direct_samples // 2), pilot_collisions(scene, seed) < THIN_PILOT_SAMPLES)
+        return DirectSamplePlan(max(1, direct_samples // 2), pixels_to_force(scene, seed))
     return DirectSamplePlan(direct_samples, np.zeros((scene.camera.height, scene.camera.width), dtype=np.bool_))
 
 
@@ -297,7 +306,6 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     for s in range(samples):
         # Scattering orders 1..explicit_bounces + 1 and the sky: the path tracer cut there.
         render_samples(*args, cam, seed, s, s + 1, plan.count, estimators, explicit_bounces, path_traced)
-        hit[:] = False
         camera_collisions(*args, cam, seed, s, plan.forced, hit, position, direction, collision_weight)
         rows_hit, cols_hit = np.nonzero(hit)  # the same row-major order as position[hit]
         points, views = position[hit], direction[hit]

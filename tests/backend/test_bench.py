@@ -16,7 +16,7 @@ from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
 from rpnn.cli import main
 from rpnn.compare import flip_exposures, hdr_flip
 from rpnn.render import RenderResult, render_path_traced
-from rpnn.render_rpnn import MODELS, THIN_PILOT_SAMPLES, pilot_collisions
+from rpnn.render_rpnn import MODELS, pixels_to_force
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.tracing.image import DELTA_TRACKED, FORCED
@@ -197,7 +197,7 @@ def test_the_reference_is_the_path_tracer_forced_where_a_pilot_ray_missed(tmp_pa
     out = tmp_path / "out"
     out.mkdir()
     reference, seconds = converged_reference(scene, {"scene": 1}, 16, 3, out, "x")
-    halo = pilot_collisions(scene, 3) < THIN_PILOT_SAMPLES
+    halo = pixels_to_force(scene, 3)
     assert 0 < halo.sum() < halo.size
     both = render_path_traced(scene, 16, 3, 256, estimators=np.where(halo, FORCED, DELTA_TRACKED).astype(np.int8))
     np.testing.assert_array_equal(reference, both.rgba)

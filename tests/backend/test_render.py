@@ -12,7 +12,7 @@ from rpnn.render import render_path_traced
 from rpnn.scene.build import build_render_scene, object_space_density_factor
 from rpnn.scene.format import load_scene_file
 from rpnn.tracing import integrator
-from rpnn.tracing.image import DELTA_TRACKED, render_samples
+from rpnn.tracing.image import DELTA_TRACKED, FORCED, SKIPPED, render_samples
 from scenes import box_matrix, perspective_camera, scene_dict, write_grid, write_scene
 
 
@@ -54,6 +54,24 @@ def test_spread_order_visits_every_pixel_once_and_splits_the_image_evenly(n):
         for threads in (2, 8):
             for part in np.array_split(order, threads):
                 assert abs(np.mean(part < n // 2) - 0.5) < 0.03
+
+
+def test_skipped_pixels_are_neither_traced_nor_counted_and_codes_are_checked(scene, tmp_path):
+    codes = np.full((16, 16), DELTA_TRACKED, dtype=np.int8)
+    codes[:, :5] = SKIPPED
+    result = render_path_traced(scene, 4, 1, 8, estimators=codes)
+    assert result.paths == 4 * 16 * 11
+    assert not result.rgba[:, :5].any() and result.rgba[:, 5:, 3].any()
+    np.testing.assert_array_equal(result.rgba[:, 5:], render_path_traced(scene, 4, 1, 8).rgba[:, 5:])
+    with pytest.raises(ValueError, match="int8 codes"):
+        render_path_traced(scene, 1, 1, 8, estimators=codes.astype(bool))  # a bool mask would read as codes 0 / 1
+    values = np.random.default_rng(0).uniform(0, 1, (8, 8, 8)).astype(np.float32)
+    data = scene_dict(str(write_grid(tmp_path, values)), box_matrix(2.0, 8), density=3.0,
+                      camera=perspective_camera((0, -4, 0), (16, 16), focal_length_mm=25.0))
+    data["volumes"].append(dict(data["volumes"][0], name="second"))
+    two = build_render_scene(load_scene_file(write_scene(tmp_path, data)))
+    with pytest.raises(ValueError, match="one volume"):
+        render_path_traced(two, 1, 1, 8, estimators=np.full((16, 16), FORCED, dtype=np.int8))
 
 
 def test_several_samples_per_pass_take_consecutive_sample_indices(scene):

@@ -137,9 +137,10 @@ def test_forced_pixels_query_the_network_at_their_forced_scattering(tmp_path):
     # irradiance x c x the probability that the camera ray and its bounce both collide.
     # In the pixels the plan forces the query is at the forced first scattering, weighted
     # by its collision estimate sum(w): per region the same expectation as delta-tracked
-    # queries everywhere (|z| < 4 over independent passes; leaving out the weight makes
-    # the thin pixels' term several times too bright), and in the thin pixels, where
-    # few delta-tracked camera rays collide at all, far less noise per sample.
+    # queries everywhere (|z| < 4 over independent passes; leaving out the weight puts
+    # the edges at z = 32), and in the thin pixels, where few delta-tracked camera rays
+    # collide at all, far less noise per sample. The regions come from one seed's plan;
+    # each pass's own pilot may force a few pixels more or fewer at their borders.
     scene_file, scene = _scene(tmp_path, phase={"type": "henyey_greenstein", "g": 0.0})
     plan = plan_direct_samples(scene, 1, 2)
 

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import math
 import tempfile
@@ -64,7 +65,7 @@ from ..errors import RpnnError
 from ..image_io import to_srgb8, write_png
 from ..model_io import load_model
 from ..render import RenderResult, render_path_traced
-from ..render_rpnn import MODELS, THIN_PILOT_SAMPLES, check_domain, pilot_collisions, render_rpnn
+from ..render_rpnn import MODELS, check_domain, pixels_to_force, render_rpnn
 from ..scene.build import RenderScene, build_render_scene
 from ..scene.format import parse_scene
 from ..tracing.image import FORCED, SKIPPED
@@ -112,21 +113,22 @@ def converged_reference(scene: RenderScene, key: object, samples: int, seed: int
     """The reference: the path tracer at `samples` spp, delta tracked where all of a
     pilot's rays collided (rpnn.render_rpnn.pilot_collisions, with this seed: sample
     indices no image uses) and with a forced first scattering (rpnn.tracing.forced)
-    everywhere else, the halo and edges, where delta tracking's 16384 rays leave sparse
-    hits and black pixels the cloud does reach (docs/rpnn.md, "Forced network queries
+    everywhere else, the halo and edges, where delta tracking's rays leave sparse hits
+    and black pixels the cloud does reach (docs/rpnn.md, "Forced network queries
     and a converged halo"). Both estimators are unbiased, so each pixel is. Kept as two images
     (cached_reference): the delta-tracked one of the whole frame, which is what earlier
     benches compared against, and the forced one of the other pixels only; every pixel's
     samples are its own, so their combination is exactly the image traced with both
-    estimators at once (tested). The seconds are the two renders' together, None when
-    either was kept without its time."""
-    halo = pilot_collisions(scene, seed) < THIN_PILOT_SAMPLES
+    estimators at once (tested); the forced image's key holds the pixels it traced. The
+    seconds are the two renders' together, None when either was kept without its time."""
+    halo = pixels_to_force(scene, seed)
     estimators = np.where(halo, FORCED, SKIPPED).astype(np.int8)
     delta, delta_seconds = cached_reference(
         key, samples, lambda spp, previous: render_path_traced(scene, spp, seed, 256, previous=previous),
         out, name, preview=False)
+    traced = hashlib.sha256(np.packbits(halo).tobytes()).hexdigest()
     forced, forced_seconds = cached_reference(
-        [key, "forced where a pilot ray missed"], samples,
+        [key, "forced where a pilot ray missed", traced], samples,
         lambda spp, previous: render_path_traced(scene, spp, seed, 256, previous=previous, estimators=estimators),
         out, f"{name}_halo", preview=False)
     reference = np.where(halo[..., None], forced, delta)

@@ -29,6 +29,8 @@ in and loses in opaque ones, where delta tracking's one collision has no noise i
 its position weight at all. It handles one medium (the RPNN renderer's scenes).
 """
 
+import math
+
 from numba import njit
 
 from ..phase import PHASE_PARAMS, phase_sample_direction
@@ -45,10 +47,11 @@ CANDIDATES = 16
 def forced_collision(values, majorant, row, ox, oy, oz, dx, dy, dz, state):
     """The forced first scattering's point on the ray from o toward d through one
     medium: (sum(w), distance of the kept point, the walk's transmittance estimate,
-    state); sum(w) = 0 where the ray meets no density (no point kept)."""
+    state); sum(w) = 0 where no tentative point meets density (no point kept, distance
+    inf)."""
     depth = majorant_depth(values, majorant, row, ox, oy, oz, dx, dy, dz)
     if depth <= 0.0:
-        return 0.0, 0.0, 1.0, state
+        return 0.0, math.inf, 1.0, state
     return ratio_tracked_collision(values, majorant, row, ox, oy, oz, dx, dy, dz, max(1.0, CANDIDATES / depth), state)
 
 

@@ -68,9 +68,9 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, for
     where the RPNN renderer queries the network (hit, position, and the ray's direction).
     A delta-tracked pixel takes the first real collision, with render_samples' random
     streams, and weight 1; a `forced` pixel (one medium only) the forced first
-    scattering's point (rpnn.tracing.forced) on a stream of its own, hit wherever the
-    ray meets density, with weight sum(w), its estimate of the ray's collision
-    probability. Either way weight x f(point), summed over hits, estimates the integral
+    scattering's point (rpnn.tracing.forced) on a stream of its own, hit wherever a
+    tentative point meets density, with weight sum(w), its estimate of the ray's
+    collision probability. Either way weight x f(point), summed over hits, estimates the integral
     of sigma_t T f along the ray."""
     height, width = hit.shape
     n = height * width
