@@ -25,6 +25,15 @@ FORCED = 1
 SKIPPED = 2
 
 
+@njit(cache=True, inline="always")
+def _spread_pixel(k, stride, n, width):
+    """Iteration k of a parallel loop over n pixels in spread order (spread_stride, so
+    that each thread gets pixels from the whole frame): (flat index, x, y)."""
+    pixel = k * stride % n
+    py = pixel // width
+    return pixel, pixel - py * width, py
+
+
 @njit(cache=True, parallel=True)
 def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, times, estimators,
                    max_bounces, accum):
@@ -39,9 +48,7 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
     n = height * width
     stride = spread_stride(n)
     for k in prange(n):
-        pixel = k * stride % n
-        py = pixel // width
-        px = pixel - py * width
+        pixel, px, py = _spread_pixel(k, stride, n, width)
         estimator = estimators[py, px]
         if estimator == SKIPPED:
             continue
@@ -70,15 +77,13 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, for
     streams, and weight 1; a `forced` pixel (one medium only) the forced first
     scattering's point (rpnn.tracing.forced) on a stream of its own, hit wherever a
     tentative point meets density, with weight sum(w), its estimate of the ray's
-    collision probability. Either way weight x f(point), summed over hits, estimates the integral
-    of sigma_t T f along the ray."""
+    collision probability. Either way weight x f(point), summed over hits, estimates
+    the integral of sigma_t T f along the ray."""
     height, width = hit.shape
     n = height * width
     stride = spread_stride(n)
     for k in prange(n):
-        pixel = k * stride % n
-        py = pixel // width
-        px = pixel - py * width
+        pixel, px, py = _spread_pixel(k, stride, n, width)
         if forced[py, px]:
             ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_FORCED_QUERIES, pixel, px, py, sample)
             total, t, _, state = forced_collision(values[0], majorants[0], rows[0], ox, oy, oz, dx, dy, dz, state)
