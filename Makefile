@@ -50,10 +50,10 @@ bench-pt: $(STAMP)
 bench-rpnn: $(STAMP)
 	$(BIN)/rpnn bench rpnn --out out/bench-rpnn
 
-# Regenerate the training data and retrain the shipped models into samples/models
-# (about an hour on 2 cores, resumable; see samples/models/README.md).
+# Regenerate the training data and retrain the shipped models into backend/rpnn/neural/models
+# (about an hour on 2 cores, resumable; see backend/rpnn/neural/models/README.md).
 models: $(STAMP)
-	RPNN=$(BIN)/rpnn bash samples/models/train.sh
+	RPNN=$(BIN)/rpnn bash samples/train_models.sh
 
 clean:
 	rm -rf $(VENV) out

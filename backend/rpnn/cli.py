@@ -15,7 +15,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import RpnnError
-from .throughput import tune_for_rendering
+from .process import tune_for_rendering
 
 
 def _positive_int(text: str) -> int:
@@ -115,7 +115,7 @@ def _parser() -> argparse.ArgumentParser:
     # development machine 2 epochs of k6-w64 took 0.2 min on 1 thread, 0.5 min on 2.
     train.add_argument("--threads", type=_positive_int, default=1,
                        help="CPU threads (default 1: faster than more for the shipped network sizes; "
-                            "run several trainings at once instead, as samples/models/train.sh does)")
+                            "run several trainings at once instead, as samples/train_models.sh does)")
 
     calibrate = sub.add_parser("calibrate", help="fit a model's out-of-distribution detector on its training data",
                                description="Fit the training-descriptor distribution that lets the RPNN renderer "
@@ -142,7 +142,7 @@ def _parser() -> argparse.ArgumentParser:
                               description="Render validation clouds (never seen in training) with each model over "
                                           "a ladder of samples and with our path tracer; error against a converged "
                                           "path-traced reference; CSV, JSON and a PNG chart per scene.")
-    rp.add_argument("--models", type=Path, nargs="*", help="model files (default: samples/models/rpnn-*.safetensors)")
+    rp.add_argument("--models", type=Path, nargs="*", help="model files (default: the shipped models)")
     rp.add_argument("--clouds", type=_positive_int, default=3)
     rp.add_argument("--resolution", type=_positive_int, default=128)
     rp.add_argument("--cloud-size-mfp", type=float, default=100.0, help="cloud extent in mean free paths")
@@ -210,10 +210,10 @@ def main(argv: list[str] | None = None) -> int:
             from .commands import datagen_command
             datagen_command(args)
         elif args.command == "train":
-            from .train import train_command
+            from .neural.train import train_command
             train_command(args)
         elif args.command == "calibrate":
-            from .train import calibrate_command
+            from .neural.train import calibrate_command
             calibrate_command(args)
         elif args.command == "bench" and args.bench == "pt":
             from .bench.pt import bench_pt

@@ -41,7 +41,9 @@ def render_command(args: argparse.Namespace) -> None:
     started = time.perf_counter()
     scene = build_render_scene(scene_file)
     if method == "rpnn":
-        from .render_rpnn import explicit_bounces_for, fallback_warnings, load_for_scene, render_rpnn
+        from .neural.catalogue import load_for_scene
+        from .neural.plan import explicit_bounces_for
+        from .neural.renderer import fallback_warnings, render_rpnn
 
         model, model_path, warnings = load_for_scene(args.model, scene_file, scene)
         bounces = explicit_bounces_for(samples) if args.explicit_bounces == "auto" else args.explicit_bounces
@@ -96,7 +98,7 @@ def compare_command(args: argparse.Namespace) -> None:
 
 
 def datagen_command(args: argparse.Namespace) -> None:
-    from .datagen import DatagenConfig, generate
+    from .neural.datagen import DatagenConfig, generate
 
     set_threads(args.threads)
     config = DatagenConfig(points_per_shard=args.points_per_shard, paths_per_point=args.paths_per_point,

@@ -16,7 +16,8 @@ from rpnn.bench.scenes import SCENES, max_optical_depth, write_benchmark_scenes
 from rpnn.cli import main
 from rpnn.compare import flip_exposures, hdr_flip
 from rpnn.render import RenderResult, render_path_traced
-from rpnn.render_rpnn import MODELS, pixels_to_force
+from rpnn.neural.catalogue import MODELS
+from rpnn.neural.plan import pixels_to_force
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.tracing.image import DELTA_TRACKED, FORCED

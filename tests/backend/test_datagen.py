@@ -12,11 +12,11 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from rpnn import datagen
+from rpnn.neural import datagen
 from rpnn.cli import main
-from rpnn.datagen import DatagenConfig, generate, generate_shard, load_shards, shard_path
-from rpnn.model_io import load_model
-from rpnn.train import learning_rate
+from rpnn.neural.datagen import DatagenConfig, generate, generate_shard, load_shards, shard_path
+from rpnn.neural.model_io import load_model
+from rpnn.neural.train import learning_rate
 
 TINY = DatagenConfig(points_per_shard=16, paths_per_point=32, resolution=24, levels=3)
 
@@ -162,13 +162,13 @@ def test_training_refuses_validation_data_of_other_physics(tmp_path, capsys):
 
 
 def test_the_documented_training_command_builds_installable_models(tmp_path):
-    """samples/models/train.sh (`make models`) end to end, with tiny data and networks."""
+    """samples/train_models.sh (`make models`) end to end, with tiny data and networks."""
     repo = Path(__file__).resolve().parents[2]
     env = {**os.environ, "RPNN": str(Path(sys.executable).with_name("rpnn")), "WORK": str(tmp_path / "work"),
            "INSTALL": str(tmp_path / "models"), "SHARDS": "2", "VALIDATION_SHARDS": "1", "POINTS": "16",
            "VALIDATION_POINTS": "8", "TRAIN_PATHS": "8", "VALIDATION_PATHS": "16", "DATAGEN_ARGS": "--resolution 24",
            "TRAIN_ARGS": "--batch 8", "LADDER": "2:8:1 3:4:2 2:4:1"}  # three models, two at a time
-    run = subprocess.run(["bash", str(repo / "samples/models/train.sh")], env=env, capture_output=True, text=True)
+    run = subprocess.run(["bash", str(repo / "samples/train_models.sh")], env=env, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     for name, levels, width in (("rpnn-k2-w8", 2, 8), ("rpnn-k3-w4", 3, 4), ("rpnn-k2-w4", 2, 4)):
         model = load_model(tmp_path / "models" / f"{name}.safetensors")
@@ -184,6 +184,6 @@ def test_the_documented_training_command_builds_installable_models(tmp_path):
     # refuses to resume a checkpoint with other settings.
     installed = (tmp_path / "models" / "rpnn-k2-w8.safetensors").read_bytes()
     env["TRAIN_ARGS"] = "--batch 4"
-    run = subprocess.run(["bash", str(repo / "samples/models/train.sh")], env=env, capture_output=True, text=True)
+    run = subprocess.run(["bash", str(repo / "samples/train_models.sh")], env=env, capture_output=True, text=True)
     assert run.returncode != 0 and "other settings" in run.stderr
     assert (tmp_path / "models" / "rpnn-k2-w8.safetensors").read_bytes() == installed

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from rpnn.descriptor import (POINTS_PER_LEVEL, DescriptorConfig, compute_descriptor, local_frame,
+from rpnn.neural.descriptor import (POINTS_PER_LEVEL, DescriptorConfig, compute_descriptor, local_frame,
                              mip_level_for_spacing, stencil_points)
 from rpnn.volume.grid import Medium
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from rpnn.descriptor import POINTS_PER_LEVEL, Descriptor, DescriptorConfig
+from rpnn.neural.descriptor import POINTS_PER_LEVEL, Descriptor, DescriptorConfig
 from rpnn.errors import RpnnError
-from rpnn.model_io import ModelFile, load_model, save_model
-from rpnn.network import NetworkConfig, RadiancePredictor, log_loss
+from rpnn.neural.model_io import ModelFile, load_model, save_model
+from rpnn.neural.network import NetworkConfig, RadiancePredictor, log_loss
 
 
 def test_paper_size_has_about_1_3_million_weights():

@@ -1,4 +1,4 @@
-"""Out-of-distribution detection (rpnn.ood) and the RPNN's path-traced fallback."""
+"""Out-of-distribution detection (rpnn.neural.ood) and the RPNN's path-traced fallback."""
 
 import json
 
@@ -8,10 +8,11 @@ import torch
 
 from rpnn.cli import main
 from rpnn.image_io import read_channel, read_exr
-from rpnn.model_io import load_model, save_model
-from rpnn.ood import SCORE_BLOCK, fit_distribution
+from rpnn.neural.model_io import load_model, save_model
+from rpnn.neural.ood import SCORE_BLOCK, fit_distribution
 from rpnn.render import render_path_traced
-from rpnn.render_rpnn import MODELS, load_for_scene, render_rpnn
+from rpnn.neural.catalogue import MODELS, load_for_scene
+from rpnn.neural.renderer import render_rpnn
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.volume.procedural import CloudShape, cumulus

@@ -10,7 +10,8 @@ from rpnn.render import render_path_traced
 from rpnn.rng import seed_state
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
-from rpnn.tracing.integrator import sample_collision, scatter_onward, total_transmittance
+from rpnn.neural.kernels import scatter_onward
+from rpnn.tracing.integrator import sample_collision, total_transmittance
 from rpnn.volume.grid import trilinear
 from scenes import box_matrix, orthographic_camera_down, scene_dict, write_grid, write_scene
 

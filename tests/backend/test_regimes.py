@@ -5,7 +5,8 @@ import pytest
 
 from rpnn.bench.scenes import hard_edged_box
 from rpnn.render import render_path_traced
-from rpnn.render_rpnn import fallback_warnings, load_for_scene, render_rpnn
+from rpnn.neural.catalogue import load_for_scene
+from rpnn.neural.renderer import fallback_warnings, render_rpnn
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.volume.procedural import CloudShape, cumulus

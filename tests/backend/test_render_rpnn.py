@@ -8,14 +8,16 @@ import torch
 
 from rpnn.cli import main
 
-from rpnn.descriptor import DescriptorConfig
+from rpnn.neural.descriptor import DescriptorConfig
 from rpnn.errors import RpnnError
-from rpnn.model_io import ModelFile
-from rpnn.network import NetworkConfig, RadiancePredictor
+from rpnn.neural.model_io import ModelFile
+from rpnn.neural.network import NetworkConfig, RadiancePredictor
 from rpnn.render import render_path_traced
 from rpnn.image_io import read_exr
-from rpnn.render_rpnn import (AUTO_BOUNCE_SAMPLES, check_domain, cloud_size_mfp, levels_needed, load_for_scene,
-                              plan_direct_samples, render_rpnn, select_model, shipped_models)
+from rpnn.neural.catalogue import levels_needed, load_for_scene, select_model, shipped_models
+from rpnn.neural.domain import check_domain, cloud_size_mfp
+from rpnn.neural.plan import AUTO_BOUNCE_SAMPLES, plan_direct_samples
+from rpnn.neural.renderer import render_rpnn
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.volume.procedural import CloudShape, cumulus

@@ -1,4 +1,4 @@
-"""Process settings for rendering (rpnn.throughput), each checked in a fresh process."""
+"""Process settings for rendering (rpnn.process), each checked in a fresh process."""
 
 import os
 import subprocess
@@ -9,7 +9,7 @@ FAULTS = """
 import resource, sys
 import numpy as np
 if sys.argv[1] == "tuned":
-    from rpnn.throughput import tune_for_rendering
+    from rpnn.process import tune_for_rendering
     tune_for_rendering()
 def cycle():
     block = np.empty(44 << 20, np.uint8)

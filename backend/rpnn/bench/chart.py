@@ -43,9 +43,11 @@ from ..compare import hdr_flip, relmse
 from ..cycles.runner import render_with_cycles
 from ..errors import RpnnError
 from ..image_io import read_exr, to_srgb8, write_exr, write_png
-from ..model_io import load_model
+from ..neural.model_io import load_model
 from ..render import render_path_traced
-from ..render_rpnn import MODELS, check_domain, cloud_size_mfp, render_rpnn, select_model
+from ..neural.catalogue import MODELS, select_model
+from ..neural.domain import check_domain, cloud_size_mfp
+from ..neural.renderer import render_rpnn
 from ..scene.build import build_render_scene
 from ..scene.format import SceneFile, load_scene_file
 from .common import (cached_reference, converged_rung, error_without_reference_noise, reference_noise, scene_copy,

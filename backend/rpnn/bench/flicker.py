@@ -31,7 +31,8 @@ from ..commands import set_threads
 from ..compare import RELMSE_EPSILON
 from ..image_io import to_srgb8, write_png
 from ..render import render_path_traced
-from ..render_rpnn import load_for_scene, render_rpnn
+from ..neural.catalogue import load_for_scene
+from ..neural.renderer import render_rpnn
 from ..scene.build import build_render_scene
 from ..scene.format import load_scene_file
 from .chart import BUNDLED

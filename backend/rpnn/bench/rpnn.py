@@ -21,7 +21,7 @@ that, and chose the rung by measured error too); the table's errors are the rung
 A model meets the targets when every cloud's converged relMSE and lowest FLIP are
 within them (not their means); the default is the smallest model that does.
 --explicit-bounces renders every RPNN image with that many explicit bounces
-(rpnn.render_rpnn).
+(rpnn.neural.renderer).
 Errors are reported over the whole frame and over the cloud's pixels only (where the
 reference's alpha exceeds 0.01): the sky around a cloud is error-free for every
 method and dilutes whole-frame means by the cloud's coverage. flip_cloud_exposures is
@@ -60,12 +60,15 @@ import numpy as np
 
 from ..commands import set_threads
 from ..compare import flip_exposures, hdr_flip, relmse
-from ..datagen import SPLIT_SEEDS
+from ..neural.datagen import SPLIT_SEEDS
 from ..errors import RpnnError
 from ..image_io import to_srgb8, write_png
-from ..model_io import load_model
+from ..neural.model_io import load_model
 from ..render import RenderResult, render_path_traced
-from ..render_rpnn import MODELS, check_domain, pixels_to_force, render_rpnn
+from ..neural.catalogue import MODELS
+from ..neural.domain import check_domain
+from ..neural.plan import pixels_to_force
+from ..neural.renderer import render_rpnn
 from ..scene.build import RenderScene, build_render_scene
 from ..scene.format import parse_scene
 from ..tracing.image import FORCED, SKIPPED
@@ -111,7 +114,7 @@ def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float,
 def converged_reference(scene: RenderScene, key: object, samples: int, seed: int, out: Path,
                         name: str) -> tuple[np.ndarray, float | None]:
     """The reference: the path tracer at `samples` spp, delta tracked where all of a
-    pilot's rays collided (rpnn.render_rpnn.pilot_collisions, with this seed: sample
+    pilot's rays collided (rpnn.neural.plan.pilot_collisions, with this seed: sample
     indices no image uses) and with a forced first scattering (rpnn.tracing.forced)
     everywhere else, the halo and edges, where delta tracking's rays leave sparse hits
     and black pixels the cloud does reach (docs/rpnn.md, "Forced network queries
@@ -383,4 +386,4 @@ def bench_rpnn(args: argparse.Namespace) -> None:
     floors = ", ".join(f"{c['scene']} {c['reference_noise_flip']:.4f}" for c in clouds)
     print(f"FLIP of the references' own noise (estimate): {floors}")
     print(f"default: {summary['default']} ({summary['default_reason']}); the renderer's default width is "
-          f"rpnn.render_rpnn.DEFAULT_WIDTH")
+          f"rpnn.neural.catalogue.DEFAULT_WIDTH")

@@ -11,13 +11,11 @@ image traced with several codes equals, pixel by pixel, the images traced with o
 code each.
 """
 
-import math
 
 from numba import njit, prange
 
-from .forced import forced_collision, forced_trace
-from .integrator import (STREAM_FORCED, STREAM_FORCED_QUERIES, STREAM_PIXELS, camera_ray, sample_collision,
-                         spread_stride, trace)
+from .forced import forced_trace
+from .integrator import STREAM_FORCED, STREAM_PIXELS, camera_ray, spread_stride, trace
 
 # Estimator codes of render_samples' pixels (int8).
 DELTA_TRACKED = 0
@@ -26,7 +24,7 @@ SKIPPED = 2
 
 
 @njit(cache=True, inline="always")
-def _spread_pixel(k, stride, n, width):
+def spread_pixel(k, stride, n, width):
     """Iteration k of a parallel loop over n pixels in spread order (spread_stride, so
     that each thread gets pixels from the whole frame): (flat index, x, y)."""
     pixel = k * stride % n
@@ -48,7 +46,7 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
     n = height * width
     stride = spread_stride(n)
     for k in prange(n):
-        pixel, px, py = _spread_pixel(k, stride, n, width)
+        pixel, px, py = spread_pixel(k, stride, n, width)
         estimator = estimators[py, px]
         if estimator == SKIPPED:
             continue
@@ -66,39 +64,3 @@ def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, 
             accum[py, px, 1] += g
             accum[py, px, 2] += b
             accum[py, px, 3] += alpha
-
-
-@njit(cache=True, parallel=True)
-def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, forced, hit, position, direction,
-                      weight):
-    """Where the camera ray of sample index `sample` of every pixel scatters: the points
-    where the RPNN renderer queries the network (hit, position, and the ray's direction).
-    A delta-tracked pixel takes the first real collision, with render_samples' random
-    streams, and weight 1; a `forced` pixel (one medium only) the forced first
-    scattering's point (rpnn.tracing.forced) on a stream of its own, hit wherever a
-    tentative point meets density, with weight sum(w), its estimate of the ray's
-    collision probability. Either way weight x f(point), summed over hits, estimates
-    the integral of sigma_t T f along the ray."""
-    height, width = hit.shape
-    n = height * width
-    stride = spread_stride(n)
-    for k in prange(n):
-        pixel, px, py = _spread_pixel(k, stride, n, width)
-        if forced[py, px]:
-            ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_FORCED_QUERIES, pixel, px, py, sample)
-            total, t, _, state = forced_collision(values[0], majorants[0], rows[0], ox, oy, oz, dx, dy, dz, state)
-            collided = total > 0.0
-            weight[py, px] = total
-        else:
-            ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_PIXELS, pixel, px, py, sample)
-            t, m, state = sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, math.inf, state)
-            collided = m >= 0
-            weight[py, px] = 1.0
-        hit[py, px] = collided
-        if collided:
-            position[py, px, 0] = ox + t * dx
-            position[py, px, 1] = oy + t * dy
-            position[py, px, 2] = oz + t * dz
-            direction[py, px, 0] = dx
-            direction[py, px, 1] = dy
-            direction[py, px, 2] = dz

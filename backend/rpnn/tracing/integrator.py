@@ -24,7 +24,7 @@ from numba import njit, prange
 
 from ..camera import generate_ray
 from ..lights import sample_sun_direction
-from ..phase import phase_eval, phase_sample_direction, phase_sample_direction_from
+from ..phase import phase_eval, phase_sample_direction
 from ..rng import next_uniform, seed_state
 from ..phase import PHASE_PARAMS
 from ..volume.grid import ALBEDO_START, PHASE_START
@@ -116,7 +116,7 @@ def direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state)
 
 
 @njit(cache=True, inline="always")
-def _scatter_vertex(rows, m, t, ox, oy, oz, dx, dy, dz, tr_r, tr_g, tr_b):
+def scatter_vertex(rows, m, t, ox, oy, oz, dx, dy, dz, tr_r, tr_g, tr_b):
     """Move to the collision t along the ray with medium m: the new position, the
     throughput times that medium's albedo, and its phase parameter row."""
     row = rows[m]
@@ -149,7 +149,7 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
             first = False
         if depth > max_bounces:
             break
-        ox, oy, oz, tr_r, tr_g, tr_b, phase = _scatter_vertex(rows, m, t, ox, oy, oz, dx, dy, dz, tr_r, tr_g, tr_b)
+        ox, oy, oz, tr_r, tr_g, tr_b, phase = scatter_vertex(rows, m, t, ox, oy, oz, dx, dy, dz, tr_r, tr_g, tr_b)
         if suns.shape[0] > 0:
             sr, sg, sb, state = direct_sun(values, majorants, rows, suns, phase, ox, oy, oz, dx, dy, dz, state)
             r += tr_r * sr
@@ -199,60 +199,3 @@ def inscattered_samples(values, majorants, rows, point_suns, sky, points, direct
             sums_sq[i, 0] += r * r
             sums_sq[i, 1] += g * g
             sums_sq[i, 2] += b * b
-
-
-@njit(cache=True, parallel=True)
-def scatter_onward(values, majorants, rows, points, directions, phases, strata, bounces, seed, sample,
-                   hit, position, direction, throughput):
-    """From points[i] (reached travelling along directions[i], phase row phases[i]),
-    `bounces` phase-sampled, delta-tracked scatterings: hit[i] says whether all of
-    them collided; position, direction are the last collision and the ray that reached
-    it; throughput the product of the albedos at the new vertices. Sample index
-    `sample` of point i has its own random stream, so calls per image sample are
-    independent. The RPNN renderer queries the network there instead of at points[i].
-
-    The first bounce's direction is stratified over the samples of a stratum (strata[i],
-    the point's pixel): sample k takes the R2 lattice point k with a random shift per
-    stratum (a Cranley-Patterson rotation), so each direction still follows the phase
-    function exactly while a pixel's samples cover it evenly instead of clumping."""
-    n = points.shape[0]
-    stride = spread_stride(n)
-    for k in prange(n):
-        i = k * stride % n
-        state = seed_state(seed, STREAM_BOUNCES * 0x100000000 + i, sample)
-        shift = seed_state(seed, STREAM_STRATA * 0x100000000 + strata[i], 0)
-        shift_1, shift = next_uniform(shift)
-        shift_2, shift = next_uniform(shift)
-        x = points[i, 0]
-        y = points[i, 1]
-        z = points[i, 2]
-        dx = directions[i, 0]
-        dy = directions[i, 1]
-        dz = directions[i, 2]
-        phase = phases[i]
-        tr_r = 1.0
-        tr_g = 1.0
-        tr_b = 1.0
-        collided = True
-        for bounce in range(bounces):
-            if bounce == 0:
-                dx, dy, dz, state = phase_sample_direction_from(phase, dx, dy, dz, (sample * R2_ALPHA_1 + shift_1) % 1.0,
-                                                                (sample * R2_ALPHA_2 + shift_2) % 1.0, state)
-            else:
-                dx, dy, dz, state = phase_sample_direction(phase, dx, dy, dz, state)
-            t, m, state = sample_collision(values, majorants, rows, x, y, z, dx, dy, dz, math.inf, state)
-            if m < 0:
-                collided = False
-                break
-            x, y, z, tr_r, tr_g, tr_b, phase = _scatter_vertex(rows, m, t, x, y, z, dx, dy, dz, tr_r, tr_g, tr_b)
-        hit[i] = collided
-        if collided:
-            position[i, 0] = x
-            position[i, 1] = y
-            position[i, 2] = z
-            direction[i, 0] = dx
-            direction[i, 1] = dy
-            direction[i, 2] = dz
-            throughput[i, 0] = tr_r
-            throughput[i, 1] = tr_g
-            throughput[i, 2] = tr_b

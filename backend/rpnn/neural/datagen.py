@@ -27,16 +27,16 @@ from numba import njit
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from .atomic import atomic_path
+from ..atomic import atomic_path
 from .descriptor import DescriptorConfig, compute_descriptor
-from .lights import Sun, pack_suns
-from .phase import henyey_greenstein
-from .rng import seed_state
-from .scene.build import RenderScene
-from .tracing.inscatter import estimate_inscattered
-from .tracing.integrator import sample_collision
-from .volume.grid import Medium
-from .volume.procedural import cumulus, random_cloud_shape
+from ..lights import Sun, pack_suns
+from ..phase import henyey_greenstein
+from ..rng import seed_state
+from ..scene.build import RenderScene
+from ..tracing.inscatter import estimate_inscattered
+from ..tracing.integrator import sample_collision
+from ..volume.grid import Medium
+from ..volume.procedural import cumulus, random_cloud_shape
 
 SPLIT_SEEDS = {"train": 0, "validation": 1_000_003}
 MAX_CLOUD_DRAWS = 10

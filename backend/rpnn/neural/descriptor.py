@@ -29,9 +29,9 @@ import numpy as np
 import torch
 from numba import njit, prange
 
-from .frame import orthonormal_basis
-from .tracing.medium import density_at
-from .volume.grid import Medium, trilinear
+from ..frame import orthonormal_basis
+from ..tracing.medium import density_at
+from ..volume.grid import Medium, trilinear
 
 STENCIL_XY = tuple(range(-2, 3))
 STENCIL_Z = tuple(range(-2, 7))

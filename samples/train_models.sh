@@ -15,7 +15,7 @@ set -euo pipefail
 
 RPNN=${RPNN:-.venv/bin/rpnn}
 WORK=${WORK:-out/models}
-INSTALL=${INSTALL:-samples/models}
+INSTALL=${INSTALL:-backend/rpnn/neural/models}
 SHARDS=${SHARDS:-7200}
 VALIDATION_SHARDS=${VALIDATION_SHARDS:-24}
 POINTS=${POINTS:-128}

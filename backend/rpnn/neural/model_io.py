@@ -1,7 +1,7 @@
 """Model files: weights as safetensors beside a JSON description; never pickle.
 
 `<name>.safetensors` holds the tensors (the network's, and `ood.*`: the training
-descriptor distribution for out-of-distribution detection, rpnn.ood, when the
+descriptor distribution for out-of-distribution detection, rpnn.neural.ood, when the
 model has one); `<name>.json` holds the format, the
 network and descriptor configuration, the domain the model was trained for and
 the SHA-256 of the weights file, so a tampered, truncated or mismatched pair is
@@ -19,9 +19,9 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
-from .atomic import atomic_path
+from ..atomic import atomic_path
 from .descriptor import DescriptorConfig
-from .errors import RpnnError
+from ..errors import RpnnError
 from .network import NetworkConfig, RadiancePredictor
 from .ood import DescriptorDistribution
 

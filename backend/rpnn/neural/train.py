@@ -3,7 +3,7 @@
 Checkpoints (OUT/checkpoint.safetensors: network and Adam tensors; OUT/checkpoint.json:
 epoch, history, settings) are written atomically after every epoch, so an interrupted
 run continues where it stopped. The final model is OUT/model.safetensors + .json
-(rpnn.model_io) with its training domain and validation error, plus OUT/loss.png.
+(rpnn.neural.model_io) with its training domain and validation error, plus OUT/loss.png.
 
 Targets are path-traced with a fixed number of paths, so they are noisy; the
 validation log loss is printed beside its noise floor (the loss a perfect predictor
@@ -27,11 +27,11 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
-from .atomic import atomic_path
-from .commands import set_threads
+from ..atomic import atomic_path
+from ..commands import set_threads
 from .datagen import load_shards
 from .descriptor import DescriptorConfig
-from .errors import RpnnError
+from ..errors import RpnnError
 from .model_io import ModelFile, save_model
 from .network import NetworkConfig, RadiancePredictor, log_loss
 from .ood import DescriptorDistribution, fit_distribution
@@ -114,7 +114,7 @@ def plot_loss(history: list[dict], floor: float, path: Path) -> None:
 
 
 def fit_ood(data: dict, validation: dict) -> tuple[DescriptorDistribution, dict]:
-    """The training descriptors' distribution (rpnn.ood) and how often it flags the
+    """The training descriptors' distribution (rpnn.neural.ood) and how often it flags the
     validation clouds' descriptors (in distribution by construction)."""
     distribution = fit_distribution(data["densities"])
     flagged = float(distribution.outside(validation["densities"].float()).float().mean())

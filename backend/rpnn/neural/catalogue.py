@@ -1,0 +1,62 @@
+"""The shipped models (package data beside this module) and which one a scene needs."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from ..errors import RpnnError
+from ..scene.build import RenderScene
+from ..scene.format import SceneFile
+from .domain import check_domain, cloud_size_mfp, require_one_volume
+from .model_io import ModelFile, load_model
+
+MODELS = Path(__file__).resolve().parent / "models"
+# The default width: the smallest width whose shipped models all meet the accuracy
+# targets in `rpnn bench rpnn` with one explicit bounce, what final renders use (k7-w32
+# misses cloud 1's FLIP); k6-w64 is the most accurate by relMSE with either estimator.
+# See models/README.md beside this module.
+DEFAULT_WIDTH = 64
+
+
+
+def levels_needed(size_mfp: float, base_spacing_mfp: float = 0.5) -> int:
+    """The fewest levels whose coarsest stencil (8 spacings along the light) spans the
+    cloud: 8 * base * 2^(K-1) >= size."""
+    return max(1, math.ceil(math.log2(max(size_mfp, 1e-9) / (8.0 * base_spacing_mfp))) + 1)
+
+
+
+def shipped_models() -> list[tuple[int, int, Path]]:
+    """(levels, width, path) of every shipped model, read from their descriptions."""
+    found = []
+    for path in sorted(MODELS.glob("rpnn-*.safetensors")):
+        description = json.loads(path.with_suffix(".json").read_text())
+        found.append((description["network"]["levels"], description["network"]["width"], path))
+    return found
+
+
+
+def select_model(size_mfp: float, width: int = DEFAULT_WIDTH) -> Path:
+    """The shipped model of `width` with the fewest levels that still span the cloud
+    (the most levels shipped if none does): model no more than the scene needs."""
+    candidates = sorted((levels, path) for levels, w, path in shipped_models() if w == width)
+    if not candidates:
+        raise RpnnError(f"no shipped RPNN model of width {width} in '{MODELS}'",
+                        "pass --model with a trained model (rpnn train writes OUT/model.safetensors)")
+    needed = levels_needed(size_mfp)
+    for levels, path in candidates:
+        if levels >= needed:
+            return path
+    return candidates[-1][1]
+
+
+
+def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene
+                   ) -> tuple[ModelFile, Path, list[str]]:
+    """The given model, or the shipped one the scene needs; with the domain warnings."""
+    require_one_volume(scene)
+    path = Path(model_path) if model_path is not None else select_model(cloud_size_mfp(scene))
+    model = load_model(path, device=scene.media[0].values.device)
+    return model, path, check_domain(model, scene_file, scene)

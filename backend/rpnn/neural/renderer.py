@@ -1,0 +1,176 @@
+"""The RPNN renderer (Kallweit et al. 2017, sec. 6).
+
+The image is albedo x (direct sun + sum over suns of the network's L_i x that sun's
+irradiance) at collisions along camera rays (delta tracked; with explicit bounces,
+forced where the cloud does not cover a pixel fully, below), plus the sky where they
+escape. The two terms are expectations over the same collision distribution, so
+they are estimated with different sample counts:
+
+- direct sun + sky: the path tracer's own estimator cut after the first scatter
+  vertex (max_bounces = 0: ratio-tracked shadow ray to every sun, and the sky seen
+  directly or after one scattering), `direct_samples` per network sample (with
+  explicit bounces half as many, with a forced first scattering where the cloud does
+  not cover a pixel fully: `plan_direct_samples`).
+  These paths cost a few percent of a network query and carry most of the remaining
+  noise, so splitting them off makes the image converge much faster per second;
+- multiple scattering: per network sample a delta-tracked collision x and the
+  network's L_i(x) per sun (L_i is linear in irradiance; each sun gets its own
+  descriptor, the stencil pointing toward it) at unit irradiance. In the pixels that
+  are traced with a forced first scattering, x is that scattering's point instead,
+  weighted by its collision estimate (rpnn.tracing.image.camera_collisions): a query
+  wherever the ray meets density, not on the few rays that collide.
+
+With direct_samples = 1 both terms use the same collisions (the same random
+streams), exactly the paper's estimator.
+
+Explicit bounces (`explicit_bounces` = n > 0): the network is queried n
+phase-sampled, delta-tracked scatterings further along the path (at x_{n+1}, seen
+along the ray that reached it, weighted by the albedos on the way and, in forced
+pixels, the first collision's weight), and the
+path-traced term covers scattering orders 1..n+1 (max_bounces = n). Under a black sky
+this estimates the same image (with sky light it adds the sky's orders 2..n+1, which
+n = 0 lacks): it only moves the orders the network predicts later along the path,
+where its error is averaged over many query points instead of repeated at each
+camera-ray collision. The network's bias at thin, rarely trained points (the halo
+around a cloud) and at edges then mostly cancels, at the price of the bounce's
+noise (measured in docs/rpnn.md, "Explicit bounces"); n = 0 is the paper's.
+
+What a model supports is in its description (`domain`): albedo range, the HG g it
+was trained for, the optical cloud sizes seen in training. Outside that range the
+renderer refuses (phase, albedo) or warns (cloud size, backlit suns); sky light is
+path-traced for the explicit orders (once scattered, n + 1 times with n explicit
+bounces) and not predicted beyond them, which the renderer reports when the sky is
+not black.
+
+Out-of-distribution fallback: every descriptor is scored against the model's
+training-descriptor distribution (rpnn.neural.ood). A sample whose descriptor for any sun
+is outside it gets L_i from the path tracer instead (`fallback_paths` paths from the
+same collision, all suns and the sky; the estimator shared with the training data),
+so those samples are unbiased rather than guessed. The per-pixel fraction of network
+samples that fell back is returned with the image (the EXR's `fallback` channel).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from ..errors import RpnnError
+from ..render import Progress, RenderResult
+from ..scene.build import RenderScene
+from ..tracing.image import render_samples
+from ..tracing.inscatter import estimate_inscattered
+from .descriptor import compute_descriptor
+from .domain import require_one_volume
+from .kernels import camera_collisions, scatter_onward
+from .model_io import ModelFile
+from .ood import DescriptorDistribution
+from .plan import DIRECT_SAMPLES, plan_direct_samples
+
+
+def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, progress: Progress | None = None,
+                chunk: int = 8192, fallback_paths: int = 4, direct_samples: int = DIRECT_SAMPLES,
+                explicit_bounces: int = 0, adaptive_direct: bool = True) -> RenderResult:
+    """RPNN render with `samples` network samples per pixel and `direct_samples` times
+    as many path-traced samples of the first `explicit_bounces` + 1 scattering orders
+    (see the module docstring; with explicit bounces half as many, some forced, as
+    `plan_direct_samples` decides, unless `adaptive_direct` is False); the network
+    predicts the rest, queried `explicit_bounces` phase-sampled scatterings after the
+    camera ray's collision (0: at the collision, the paper's estimator). `fallback_paths` = 0 turns the out-of-distribution
+    fallback off (it is off anyway for a model without a descriptor distribution)."""
+    if explicit_bounces < 0:
+        raise RpnnError(f"explicit_bounces is {explicit_bounces}", "use 0 (the paper's estimator) or more")
+    require_one_volume(scene)  # the network, the fallback and the forced scattering see one medium
+    camera = scene.camera
+    h, w = camera.height, camera.width
+    medium = scene.media[0]
+    args = scene.kernel_arguments()
+    values, majorants, rows, _, _ = args
+    cam = camera.packed()
+    albedo = medium.albedo.astype(np.float64)
+    path_traced = np.zeros((h, w, 4))
+    predicted_sum = np.zeros((h, w, 3))
+    hit = np.zeros((h, w), dtype=np.bool_)
+    position = np.zeros((h, w, 3))
+    direction = np.zeros((h, w, 3))
+    collision_weight = np.zeros((h, w))
+    fell_back = np.zeros((h, w))
+    network_samples = 0
+    started = time.perf_counter()
+    plan = plan_direct_samples(scene, seed, direct_samples, adaptive_direct and explicit_bounces > 0)
+    distribution = model.distribution if fallback_paths > 0 else None
+    max_bounces = int(model.domain.get("max_bounces", 256))
+    estimators = plan.estimators
+    for s in range(samples):
+        # Scattering orders 1..explicit_bounces + 1 and the sky: the path tracer cut there.
+        render_samples(*args, cam, seed, s, s + 1, plan.count, estimators, explicit_bounces, path_traced)
+        camera_collisions(*args, cam, seed, s, plan.forced, hit, position, direction, collision_weight)
+        rows_hit, cols_hit = np.nonzero(hit)  # the same row-major order as position[hit]
+        points, views = position[hit], direction[hit]
+        weight = albedo * collision_weight[hit][:, None]
+        if explicit_bounces > 0:
+            onward = np.zeros(len(points), dtype=np.bool_)
+            points_on, views_on, throughput = np.zeros_like(points), np.zeros_like(points), np.zeros_like(points)
+            pixels = rows_hit.astype(np.int64) * w + cols_hit  # a pixel's bounces are stratified over its samples
+            scatter_onward(values, majorants, rows, points, views, np.tile(medium.phase, (len(points), 1)), pixels,
+                           explicit_bounces, seed, s, onward, points_on, views_on, throughput)
+            rows_hit, cols_hit = rows_hit[onward], cols_hit[onward]
+            points, views, weight = points_on[onward], views_on[onward], weight[onward] * throughput[onward]
+        network_samples += len(points)  # the queries: bounces that escaped ask nothing
+        scattered, outside = _network_inscattered(scene, model, points, views, chunk, distribution)
+        if outside.any():
+            index = np.nonzero(outside)[0]
+            traced = estimate_inscattered(scene, points[index], views[index],
+                                          np.tile(medium.phase, (len(index), 1)), max_bounces, seed=seed,
+                                          relative_half_width=None, max_samples=fallback_paths,
+                                          first_sample=s * fallback_paths)
+            scattered[index] = torch.from_numpy(traced.mean).float()
+            fell_back[rows_hit[index], cols_hit[index]] += 1.0
+        predicted_sum[rows_hit, cols_hit] += scattered.numpy() * weight
+        if progress is not None:
+            progress(s + 1, samples)
+    seconds = time.perf_counter() - started
+    rgba = path_traced / (samples * plan.count)
+    rgba[..., :3] += predicted_sum / samples
+    return RenderResult(rgba.astype(np.float32), seconds, samples * plan.count * h * w,
+                        fallback=(fell_back / samples).astype(np.float32),
+                        fallback_fraction=float(fell_back.sum()) / network_samples if network_samples else 0.0)
+
+
+def _network_inscattered(scene: RenderScene, model: ModelFile, points: np.ndarray, views: np.ndarray, chunk: int,
+                         distribution: DescriptorDistribution | None) -> tuple[torch.Tensor, np.ndarray]:
+    """The network's L_i (N, 3) at `points` seen along `views`, summed over suns times
+    their irradiance, and which points have a descriptor (for any sun) outside
+    `distribution` (none without one)."""
+    medium = scene.media[0]
+    points_t, views_t = torch.from_numpy(points), torch.from_numpy(views)
+    scattered = torch.zeros((len(points), 3))
+    outside = torch.zeros(len(points), dtype=torch.bool)
+    for sun in scene.suns:
+        toward = torch.from_numpy(np.ascontiguousarray(sun[None, 0:3])).expand_as(points_t)
+        irradiance = torch.from_numpy(sun[3:6].astype(np.float32))
+        for start in range(0, len(points), chunk):
+            sl = slice(start, start + chunk)
+            descriptor = compute_descriptor(medium, points_t[sl], views_t[sl], toward[sl], model.descriptor)
+            with torch.no_grad():
+                predicted = model.network.predict(descriptor)
+                if distribution is not None:
+                    outside[sl] |= distribution.outside(descriptor.densities).cpu()
+            scattered[sl] += predicted[:, None].cpu() * irradiance
+    return scattered, outside.numpy()
+
+
+FALLBACK_WARNING = 0.05  # fraction of cloud samples path-traced above which the user is told
+
+
+def fallback_warnings(result: RenderResult) -> list[str]:
+    """Warnings about a finished RPNN render: many samples outside the training
+    distribution make the image a noisy path-traced one there."""
+    fraction = result.fallback_fraction
+    if fraction <= FALLBACK_WARNING:
+        return []
+    return [f"{fraction:.0%} of the samples that hit the cloud were outside the model's training distribution and "
+            "were path-traced: expect path-tracing noise there (EXR channel 'fallback' shows where); more samples "
+            "reduce it, --method path_trace may be the better choice"]
