@@ -8,16 +8,8 @@ import sys
 import time
 
 from .errors import RpnnError
+from .process import set_threads
 from .progress import progress_reporter
-
-
-def set_threads(threads: int | None) -> None:
-    if threads:
-        import numba
-        import torch
-
-        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-        torch.set_num_threads(threads)
 
 
 def render_command(args: argparse.Namespace) -> None:

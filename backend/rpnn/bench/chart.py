@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..commands import set_threads
+from ..process import set_threads
 from ..compare import hdr_flip, relmse
 from ..cycles.runner import render_with_cycles
 from ..errors import RpnnError

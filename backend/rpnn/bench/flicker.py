@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..commands import set_threads
+from ..process import set_threads
 from ..compare import RELMSE_EPSILON
 from ..image_io import to_srgb8, write_png
 from ..render import render_path_traced

@@ -58,7 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..commands import set_threads
+from ..process import set_threads
 from ..compare import flip_exposures, hdr_flip, relmse
 from ..neural.datagen import SPLIT_SEEDS
 from ..errors import RpnnError

@@ -28,7 +28,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from ..atomic import atomic_path
-from ..commands import set_threads
+from ..process import set_threads
 from .datagen import load_shards
 from .descriptor import DescriptorConfig
 from ..errors import RpnnError
