@@ -15,7 +15,7 @@ from pathlib import Path
 
 from . import __version__
 from .errors import RpnnError
-from .process import tune_for_rendering
+from .process import tune_for_rendering, use_kernel_cache_of_these_sources
 
 
 def _positive_int(text: str) -> int:
@@ -58,17 +58,21 @@ def _parser() -> argparse.ArgumentParser:
                         help="RPNN: path-traced L_i paths for each sample whose descriptor is outside the model's "
                              "training distribution (0: no fallback)")
     render.add_argument("--direct-samples", type=_positive_int, default=8,
-                        help="RPNN: path-traced samples of the direct sun (and the explicit bounces) per network "
-                             "sample (with explicit bounces: where the cloud partly covers a pixel; 4x that where it "
-                             "barely does, the thin halo; half where it is opaque); 1: the paper's estimator, one "
-                             "shared collision")
+                        help="RPNN: path-traced samples of the direct sun and sky (and the explicit bounces) per "
+                             "network sample (default 8). With explicit bounces and more than 1: half this many (at least 1) in "
+                             "every pixel, with a forced first scattering where any pilot ray missed the cloud (its "
+                             "halo and edges); else this many in every pixel, delta tracked. 1: both terms share one "
+                             "collision (with 0 explicit bounces: the paper's estimator)")
     render.add_argument("--explicit-bounces", type=_bounces, default="auto",
                         help="RPNN: scatterings path-traced before the network takes over (0: the paper's estimator, "
                              "smoothest at low sample counts; 1: the network queried one bounce later, less biased, "
                              "noisier; auto, the default: 1 from 128 samples per pixel on, else 0; see docs/rpnn.md)")
     render.add_argument("--samples", type=_positive_int, help="override samples per pixel")
     render.add_argument("--seed", type=int, help="override the random seed")
-    render.add_argument("--max-bounces", type=int, help="override the maximum number of scattering bounces")
+    render.add_argument("--max-bounces", type=int,
+                        help="path tracing: override the scene's render.max_bounces (scatter vertices 0..N are "
+                             "shaded; 0: single scattering). RPNN ignores it: its path-traced orders follow "
+                             "--explicit-bounces, its fallback paths the model's training setting")
     render.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
     render.add_argument("--progress", choices=("bar", "lines", "none"), default="bar",
                         help="progress on stderr: a bar, JSON lines for other programs, or nothing")
@@ -197,6 +201,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    use_kernel_cache_of_these_sources()  # before the command imports its kernels
     if args.command in ("render", "bench"):
         tune_for_rendering()  # before the command imports torch
     try:
