@@ -34,7 +34,7 @@ from ..phase import henyey_greenstein
 from ..rng import seed_state
 from ..scene.build import RenderScene
 from ..tracing.inscatter import estimate_inscattered
-from ..tracing.integrator import sample_collision
+from ..tracing.integrator import STREAM_TRAINING_RAYS, sample_collision
 from ..volume.grid import Medium
 from ..volume.procedural import cumulus, random_cloud_shape
 
@@ -101,7 +101,7 @@ def _first_collisions(values, majorants, rows, origins, directions, seed, first_
     for k in range(n):
         t, medium, _ = sample_collision(values, majorants, rows, origins[k, 0], origins[k, 1], origins[k, 2],
                                         directions[k, 0], directions[k, 1], directions[k, 2], math.inf,
-                                        seed_state(seed, 7, first_attempt + k))
+                                        seed_state(seed, STREAM_TRAINING_RAYS, first_attempt + k))
         distance[k] = t
         hit[k] = medium >= 0
     return distance, hit

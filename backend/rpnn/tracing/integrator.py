@@ -40,6 +40,10 @@ STREAM_BOUNCES = 2
 STREAM_STRATA = 3
 STREAM_FORCED = 4
 STREAM_FORCED_QUERIES = 5
+# rpnn datagen's rays toward training points: the attempt is the path index within one
+# stream argument, 7 (the shipped training data's; numerically pixel 7 of STREAM_PIXELS,
+# which datagen never draws).
+STREAM_TRAINING_RAYS = 7
 # The R2 rank-1 lattice (Roberts 2018): sample k of a stratum sits at frac(k * ALPHA +
 # shift), which spreads any number of consecutive samples evenly over [0, 1)^2.
 _PLASTIC = 1.324717957244746
