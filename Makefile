@@ -3,6 +3,8 @@
 #               writing out/demo.exr and out/demo.png
 #   make test   run the test suite
 # Both create or reuse the virtual environment .venv (Python 3.11, pinned versions).
+# `make check-install` (run by CI) installs backend/ non-editable into a fresh venv outside
+# the checkout and renders the sample scene with it: a backend host without the repository.
 
 PYTHON ?= python3.11
 VENV := .venv
@@ -11,7 +13,7 @@ STAMP := $(VENV)/.installed
 
 BL_EXT = $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
 
-.PHONY: venv demo test bench-pt bench-rpnn models extension clean
+.PHONY: venv demo test check-install bench-pt bench-rpnn models extension clean
 
 venv: $(STAMP)
 
@@ -43,6 +45,9 @@ extension: $(STAMP)
 # a Python identifier (a clone into ci-clone/, say).
 test: $(STAMP)
 	$(BIN)/python -m pytest -q --rootdir=tests tests
+
+check-install:
+	PYTHON=$(PYTHON) bash .ci/check-install
 
 bench-pt: $(STAMP)
 	$(BIN)/rpnn bench pt --out out/bench-pt
