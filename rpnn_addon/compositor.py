@@ -33,9 +33,16 @@ def _result_group(image: bpy.types.Image) -> bpy.types.NodeTree:
         group.interface.new_socket(name="Image", in_out="OUTPUT", socket_type="NodeSocketColor")
     image_node = group.nodes.new("CompositorNodeImage")
     image_node.image = image
+    # The compositor's output has the render resolution: an image of another size (the
+    # resolution changed since it was rendered) is fitted into it, the scene left as it is.
+    fit = group.nodes.new("CompositorNodeScale")
+    fit.inputs["Type"].default_value = "Render Size"
+    fit.inputs["Frame Type"].default_value = "Fit"
+    fit.location = (200, 0)
     output = group.nodes.new("NodeGroupOutput")
-    output.location = (300, 0)
-    group.links.new(image_node.outputs["Image"], output.inputs[0])
+    output.location = (400, 0)
+    group.links.new(image_node.outputs["Image"], fit.inputs["Image"])
+    group.links.new(fit.outputs["Image"], output.inputs[0])
     return group
 
 
@@ -49,12 +56,12 @@ def show_in_compositor(scene: bpy.types.Scene, image: bpy.types.Image) -> list[s
         notes.append(f"compositor switched to '{GROUP_NAME}'; 'Restore Compositor' brings back '{current.name}'")
     scene.compositing_node_group = group
     render = scene.render
-    width, height = image.size
-    if (int(render.resolution_x * render.resolution_percentage / 100), int(
-            render.resolution_y * render.resolution_percentage / 100)) != (width, height):
-        render.resolution_x, render.resolution_y = width, height
-        render.resolution_percentage = 100
-        notes.append(f"render resolution set to the image's {width}x{height}")
+    size = tuple(image.size)
+    render_size = (int(render.resolution_x * render.resolution_percentage / 100),
+                   int(render.resolution_y * render.resolution_percentage / 100))
+    if render_size != size:
+        notes.append(f"the image is {size[0]}x{size[1]}, the render resolution {render_size[0]}x{render_size[1]}: "
+                     "the compositor fits the image in; render again for full detail")
     return notes
 
 
