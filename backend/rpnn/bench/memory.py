@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..process import use_kernel_cache_of_these_sources
+
 
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -61,6 +63,7 @@ def measure(n: int) -> dict:
 
 
 if __name__ == "__main__":
+    use_kernel_cache_of_these_sources()  # a process of its own, not started through rpnn.cli
     if sys.argv[1] == "--write":
         _write_cloud(Path(sys.argv[3]), int(sys.argv[2]))
     elif sys.argv[1] == "--load":
