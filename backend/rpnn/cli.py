@@ -59,10 +59,10 @@ def _parser() -> argparse.ArgumentParser:
                              "training distribution (0: no fallback)")
     render.add_argument("--direct-samples", type=_positive_int, default=8,
                         help="RPNN: path-traced samples of the direct sun and sky (and the explicit bounces) per "
-                             "network sample (default 8). With explicit bounces and more than 1: half this many (at least 1) in "
-                             "every pixel, with a forced first scattering where any pilot ray missed the cloud (its "
-                             "halo and edges); else this many in every pixel, delta tracked. 1: both terms share one "
-                             "collision (with 0 explicit bounces: the paper's estimator)")
+                             "network sample (default 8). With explicit bounces and more than 1: half this many (at "
+                             "least 1) in every pixel, with a forced first scattering where any pilot ray missed the "
+                             "cloud (its halo and edges); else this many in every pixel, delta tracked. 1: both terms "
+                             "share one collision (with 0 explicit bounces: the paper's estimator)")
     render.add_argument("--explicit-bounces", type=_bounces, default="auto",
                         help="RPNN: scatterings path-traced before the network takes over (0: the paper's estimator, "
                              "smoothest at low sample counts; 1: the network queried one bounce later, less biased, "
