@@ -1,7 +1,7 @@
 # Two commands do all set-up on a fresh machine:
 #   make demo   render the bundled sample cloud headless through the Blender add-on,
 #               writing out/demo.exr and out/demo.png
-#   make test   run the test suite
+#   make test   run the test suite (make test-fast: without the Blender, bench and train tiers)
 # Both create or reuse the virtual environment .venv (Python 3.11, pinned versions).
 
 PYTHON ?= python3.11
@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 
 BL_EXT = $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
 
-.PHONY: venv demo test bench-pt bench-rpnn models extension clean
+.PHONY: venv demo test test-fast bench-pt bench-rpnn models extension clean
 
 venv: $(STAMP)
 
@@ -43,6 +43,10 @@ extension: $(STAMP)
 # a Python identifier (a clone into ci-clone/, say).
 test: $(STAMP)
 	$(BIN)/python -m pytest -q --rootdir=tests tests
+
+# Everything but the slow tiers (markers in tests/conftest.py): headless Blender, benchmarks, training.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q --rootdir=tests -m "not blender and not bench and not train" tests
 
 bench-pt: $(STAMP)
 	$(BIN)/rpnn bench pt --out out/bench-pt

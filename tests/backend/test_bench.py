@@ -44,6 +44,7 @@ def test_the_dense_scene_has_optical_depth_above_200():
     assert max_optical_depth(values, size_mfp / 2.0) >= 200
 
 
+@pytest.mark.bench
 def test_chart_end_to_end(tmp_path, capsys):
     out = tmp_path / "chart"
     args = ["bench", "chart", "--scenes", str(BUNDLED / "medium.json"), "--resolution", "12",
@@ -101,6 +102,7 @@ def test_frames_turn_the_sun_or_the_camera():
     np.testing.assert_allclose(np.asarray(camera["camera"]["camera_to_world"])[:3, 3], [3.0, 0.0, 0.0], atol=1e-12)
 
 
+@pytest.mark.bench
 def test_flicker_bench_end_to_end(tmp_path):
     out = tmp_path / "flicker"
     assert main(["bench", "flicker", "--resolution", "12", "--frames", "3", "--rpnn-samples", "2",
@@ -260,6 +262,7 @@ def test_halo_brightness_sees_only_the_thin_halo():
     assert np.isnan(halo_brightness(image, np.zeros_like(reference)))
 
 
+@pytest.mark.bench
 def test_bench_rpnn_end_to_end(tmp_path, capsys):
     out = tmp_path / "rpnn"
     args = ["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
@@ -290,6 +293,7 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     assert _rpnn_errors(out / "bench_rpnn.csv") != first
 
 
+@pytest.mark.bench
 @pytest.mark.parametrize("slow_pass", [0, 1])
 def test_bench_rpnn_times_the_path_tracer_before_and_after_and_keeps_the_faster(tmp_path, monkeypatch, slow_pass):
     import rpnn.bench.rpnn as bench

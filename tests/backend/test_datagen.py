@@ -91,6 +91,7 @@ def test_confidence_target_spends_more_paths_where_needed(tmp_path):
     assert relative.median() < (fixed["half_width"] / fixed["target"].clamp_min(1e-12)).median()
 
 
+@pytest.mark.train
 def test_cli_datagen_then_train(tmp_path, capsys):
     common = ["--points-per-shard", "16", "--paths-per-point", "16", "--resolution", "24"]
     assert main(["datagen", str(tmp_path / "train"), "--shards", "2", *common]) == 0
@@ -161,6 +162,7 @@ def test_training_refuses_validation_data_of_other_physics(tmp_path, capsys):
     assert "validation data has 2 descriptor levels, --levels is 3" in capsys.readouterr().err
 
 
+@pytest.mark.train
 def test_the_documented_training_command_builds_installable_models(tmp_path):
     """samples/train_models.sh (`make models`) end to end, with tiny data and networks."""
     repo = Path(__file__).resolve().parents[2]
