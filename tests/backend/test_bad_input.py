@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from rpnn.cli import main
+from rpnn.image_io import read_exr
 from rpnn.volume.vdb import openvdb_module
 from scenes import box_matrix, scene_dict, write_grid, write_scene
 
@@ -41,8 +42,19 @@ def _with(scene, path, value):
 
 def test_good_scene_renders(tmp_path, good, capsys):
     path = write_scene(tmp_path, good)
-    assert main(["render", str(path), "-o", str(tmp_path / "ok.exr"), "--progress", "none"]) == 0
-    assert (tmp_path / "ok.exr").stat().st_size > 0
+    samples = 256
+    assert main(["render", str(path), "-o", str(tmp_path / "ok.exr"), "--progress", "none",
+                 "--samples", str(samples)]) == 0
+    image = read_exr(tmp_path / "ok.exr")
+    assert image.shape == (16, 16, 4)
+    assert (image[..., :3] == 0).all()  # no sun, black sky: nothing to scatter
+    assert (image[0, 0, 3], image[-1, -1, 3]) == (0.0, 0.0)  # the corner rays miss the cube
+    # The central rays cross the unit cube of density 1, trilinear to zero one voxel beyond
+    # the outer voxel centres: optical depth 0.75 + 2 * 0.125 = 1, alpha = 1 - exp(-1).
+    centre = image[7:9, 7:9, 3]
+    expected = 1.0 - np.exp(-1.0)
+    sigma = np.sqrt(expected * (1.0 - expected) / (centre.size * samples))
+    assert centre.mean() == pytest.approx(expected, abs=4.0 * sigma)
 
 
 def test_missing_vdb(tmp_path, good, capsys):

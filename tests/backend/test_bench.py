@@ -274,7 +274,9 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     assert summary["default"] == "rpnn-k5-w64" and model["spp"] in (1, 2) and model["lowest_flip_spp"] in (1, 2)
     assert model["mean_lowest_flip"] <= model["mean_flip"] and model["speedup_vs_path_tracer_at_equal_error"] > 0
     assert 0 < summary["clouds"][0]["reference_noise_flip"] < model["mean_lowest_flip"]
-    assert len(model["lowest_flip_noise_free_per_cloud"]) == 1 and model["mean_lowest_flip_noise_free"] >= 0
+    # Taking the reference's noise away can only lower FLIP (zero where it is all noise).
+    assert model["lowest_flip_noise_free_per_cloud"] == [model["mean_lowest_flip_noise_free"]]
+    assert 0.0 <= model["mean_lowest_flip_noise_free"] < model["mean_lowest_flip"]
     assert len(model["halo_brightness_per_cloud"]) == 1
     noise = summary["clouds"][0]["reference_noise_relmse"]
     assert model["mean_relmse_without_reference_noise"] == pytest.approx(max(model["mean_relmse"] - noise, 0.0))

@@ -1,4 +1,5 @@
-"""Regimes where methods fail: both renderers stay finite and warn where accuracy is poor."""
+"""Regimes where methods fail: both renderers stay finite, agree on the camera rays' transmittance,
+and warn where accuracy is poor."""
 
 import numpy as np
 import pytest
@@ -53,6 +54,15 @@ def test_both_renderers_stay_finite(tmp_path, name):
     warnings += fallback_warnings(result)
     assert np.isfinite(path_traced).all() and np.isfinite(rpnn).all()
     assert (path_traced >= 0).all() and (rpnn >= 0).all()
+    if settings["density"] == 0.0:
+        assert not path_traced.any() and not rpnn.any()
+    # Alpha is 1 - the camera ray's transmittance, one binary estimate per camera sample:
+    # the RPNN's (2 spp x 8 direct samples) agrees with the path tracer's (64 spp, no
+    # scattering needed) within 4 standard deviations of the image means.
+    transmitted = 1.0 - render_path_traced(scene, 64, 1, 0).rgba[..., 3]
+    alpha = 1.0 - transmitted.mean()
+    sigma = np.sqrt(alpha * (1.0 - alpha) / transmitted.size * (1.0 / 64 + 1.0 / (2 * 8)))
+    assert abs(rpnn[..., 3].mean() - alpha) <= 4.0 * sigma + 1e-6
     if warning is None:
         assert warnings == []
     else:

@@ -225,14 +225,16 @@ def test_the_model_is_sized_to_the_scene():
     assert "k7" in select_model(200.0).name and "k7" in select_model(5000.0).name  # the largest shipped
 
 
-def test_shipped_model_agrees_loosely_with_the_path_tracer(tmp_path):
+def test_shipped_model_agrees_with_the_path_tracer(tmp_path):
     scene_file, scene = _scene(tmp_path)
     model, path, warnings = load_for_scene(None, scene_file, scene)
     assert warnings == [] and path == select_model(cloud_size_mfp(scene))
     rpnn = render_rpnn(scene, model, 16, 1).rgba
     reference = render_path_traced(scene, 512, 2, 256).rgba
     assert np.isfinite(rpnn).all()
-    assert rpnn[..., :3].mean() == pytest.approx(reference[..., :3].mean(), rel=0.25)
+    # Image means over seeds spread by 1.4% (path tracer) and 0.6% (RPNN), and the RPNN
+    # reads about 3% bright here (docs/rpnn.md, "Tests"): 10% is that bias and 4 sigma.
+    assert rpnn[..., :3].mean() == pytest.approx(reference[..., :3].mean(), rel=0.10)
 
 
 def test_two_volumes_are_refused(tmp_path):
