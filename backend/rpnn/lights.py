@@ -1,12 +1,5 @@
-"""Lights: sun lamps (distant lights with an angular diameter) and a uniform sky.
-
-A sun of irradiance E (W/m^2, per colour channel) and angular diameter theta = 2h
-is, as in Cycles 5.0 (kernel/light/distant.h), a spherical cap of half-angle h around
-the direction toward the sun with uniform radiance L = E / (pi sin^2 h), so that a
-surface facing the sun receives exactly E; theta = 0 is a delta light. Directions
-are sampled uniformly over the cap (pdf 1 / (2 pi (1 - cos h))), so every sample
-weighs L / pdf = E * 2 / (1 + cos h). The sky is radiance arriving equally from all
-directions (Blender's World background colour x strength).
+"""Lights: sun lamps (distant lights with an angular diameter, as in Cycles) and a uniform
+sky (docs/path-tracer.md, "Lights").
 """
 
 from __future__ import annotations

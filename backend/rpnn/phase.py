@@ -1,18 +1,5 @@
-"""Phase functions: Henyey-Greenstein and Cycles' Mie fit, evaluation and sampling.
-
-Every phase function here is a mixture of two Draine lobes,
-
-    p(mu) = (1 - w) * D(mu; g1, 0) + w * D(mu; g2, alpha),
-    D(mu; g, a) = HG(mu; g) * (1 + a mu^2) / (1 + a (1 + 2 g^2) / 3),
-
-where mu is the cosine between the directions of propagation before and after
-scattering (g > 0 scatters forward) and D(.; g, 0) is Henyey-Greenstein. Plain HG is
-w = 0; Mie is the HG + Draine fit of Jendersie & d'Eon (SIGGRAPH 2023) that Cycles'
-Volume Scatter node uses, parameterised by the water droplet diameter.
-
-Sampling is exact: HG by inversion, the (1 + a mu^2) factor by rejection against HG
-(acceptance >= 1/(1+a) * normalisation, about 0.5 for cloud droplets), so sampled
-directions follow p exactly and the path weight is 1.
+"""Phase functions: Henyey-Greenstein and Cycles' Mie fit (a mixture of two Draine lobes),
+evaluation and exact sampling (docs/path-tracer.md, "Phase functions").
 """
 
 import math

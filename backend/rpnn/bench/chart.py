@@ -1,29 +1,10 @@
 """`rpnn bench chart`: error against time for every method on the benchmark scenes.
 
-For each scene (default: the bundled samples/bench/*.json, one per regime, see
-rpnn.bench.scenes): a converged reference by our path tracer (cached in OUT by
-scene content and sample count), then over ladders of samples per pixel our path
-tracer, Cycles (same scene, same machine, same threads) and the RPNN with every
-model (out-of-distribution fallback on) plus the scene's default model (the one `rpnn render` picks) without
-the fallback. Every RPNN rung uses the paper's estimator (explicit bounces 0), which
-`rpnn render` uses by default below 128 spp (its top rung renders with one bounce
-there). Error is relMSE (eps 0.01) and mean HDR-FLIP against the reference.
-
-Times: our renders are sampling wall time in a warm process (kernels compiled,
-scene loaded); Cycles' is `bpy.ops.render.render` (scene sync + sampling, no process
-start). The reference's own noise is estimated from the path tracer's ladder
-(rpnn.bench.common.reference_noise) and taken off every method's
-relMSE before the speed-ups are computed, as in `rpnn bench rpnn`: left in, it would
-credit the path tracer with the reference's own error (the figures as measured are
-kept beside them).
-
-Summary per scene and metric: the default RPNN's converged error (the first rung
-within 10% of its lowest: where more samples stop paying off) and the equal-error
-speed-up there over our path tracer and over Cycles: the time the other method needs
-for that error (log-log interpolation along its ladder, extrapolated with its last
-segment beyond it) over the RPNN's time; and each method's lowest error on its
-ladder (`--resummarize` recomputes all of this from OUT/chart.csv). Writes chart.csv, chart.json, chart.md, one PNG per scene and
-chart.png with every scene's relMSE panel.
+Per scene (default: samples/bench/*.json, rpnn.bench.scenes): a cached converged
+reference, then ladders of our path tracer, Cycles and the RPNN with every model (the
+paper's estimator); per metric the default model's converged error and the speed-ups at
+equal error (`--resummarize` recomputes them from OUT/chart.csv). Writes chart.csv,
+chart.json, chart.md and PNGs; docs/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -1,19 +1,9 @@
 """`rpnn bench flicker`: frame-to-frame stability of the RPNN against path tracing at equal time.
 
-Two short sequences of a scene (default: the bundled medium cloud): the sun turning
-about the vertical axis, then the camera orbiting the origin, a small step per frame.
-Each frame gets its own seed (independent noise per frame, as with Cycles' animated
-seed). The RPNN renders `--rpnn-samples` per frame with the paper's estimator
-(explicit bounces 0, `rpnn render`'s default below 128 spp); the path tracer gets the
-sample count that takes the same time, calibrated on the first frame.
-
-Flicker is measured without a reference by the temporal second difference
-D_t = I_(t-1) - 2 I_t + I_(t+1): for a smooth motion it removes the true change up to
-its curvature, and for independent per-frame noise of variance s^2 its expectation is
-6 s^2. The reported temporal noise is mean(D_t^2 / (6 (M_t^2 + eps))), with M_t the
-three frames' mean and eps = 0.01 as in relMSE: the relative per-frame noise
-variance. The same measure on a high-sample path-traced sequence bounds what the
-motion itself contributes (it adds that sequence's own, smaller, noise).
+A moving sun, then an orbiting camera, a new seed per frame; the path tracer gets the
+samples that take the RPNN's time. Temporal noise is mean(D_t^2 / (6 (M_t^2 + 0.01)))
+with D_t = I_(t-1) - 2 I_t + I_(t+1) (6 s^2 in expectation for per-frame noise of
+variance s^2, near zero for a smooth motion) and M_t the three frames' mean.
 """
 
 from __future__ import annotations

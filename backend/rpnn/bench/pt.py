@@ -1,14 +1,8 @@
 """`rpnn bench pt`: our path tracer against Cycles at equal error, same machine and threads.
 
-Both renderers render the same scene file over a ladder of sample counts. The error
-of each rung is relMSE (eps 0.01) against a reference: the mean of a high-sample
-render by each renderer (both unbiased, so their mean is the better reference; the
-relMSE between the two references is printed as their agreement). Times are wall
-times of a whole render inside an already started process: for us scene loading
-plus sampling (the compiled kernels are cached and warmed up first), for Cycles
-`bpy.ops.render.render`, which includes its scene sync and volume octree build.
-The equal-error ratio at a Cycles rung is the time we need for Cycles' error there
-(log-log interpolation along our ladder) over Cycles' time.
+Both render one scene over a ladder of sample counts; error is relMSE against the mean
+of both renderers' high-sample references; the equal-error ratio at a Cycles rung is our
+time for Cycles' error there (log-log interpolated) over Cycles' time.
 """
 
 from __future__ import annotations

@@ -1,49 +1,10 @@
-"""`rpnn bench rpnn`: accuracy against model size against time, on validation clouds.
+"""`rpnn bench rpnn`: the RPNN models against our path tracer on validation clouds.
 
-Validation scenes are procedural cumulus clouds from seeds disjoint from all training
-data (optical size fixed by --cloud-size-mfp), framed by a camera from the side, a sun from a
-random upper direction, no sky (the RPNN does not model sky in-scattering). For each
-scene: a converged path-traced reference (converged_reference: delta tracked where the
-cloud covers a pixel, a forced first scattering in its halo and edges); every model at
-a ladder of samples per pixel; our path tracer (delta tracked) at a ladder. Error is relMSE (eps 0.01) and mean HDR-FLIP
-against the reference. The speed-up is the path tracer's time to reach the RPNN's
-converged error over the RPNN's time there, both errors taken against the noise-free
-image: a relMSE against the reference is the image's own error plus the reference's
-noise (reference_noise_relmse, estimated from the path tracer's ladder), and near the
-reference's noise that sum would credit the path tracer with the reference's own
-error. Converged is the first rung within 10% of the lowest such error; the path
-tracer's is interpolated as proportional to 1/time from its own ladder, each of its
-rungs timed twice (before and after the RPNN images) and the faster time kept. An RPNN error
-below a quarter of the reference's noise is not resolved: it is held there, and the
-speed-up is then a lower bound (speedup_is_lower_bound). speedup_at_equal_measured_error
-compares the same rung at the errors as measured (benches before 2026-12-15 reported
-that, and chose the rung by measured error too); the table's errors are the rung's.
-A model meets the targets when every cloud's converged relMSE and lowest FLIP are
-within them (not their means); the default is the smallest model that does.
---explicit-bounces renders every RPNN image with that many explicit bounces
-(rpnn.neural.renderer).
-Errors are reported over the whole frame and over the cloud's pixels only (where the
-reference's alpha exceeds 0.01): the sky around a cloud is error-free for every
-method and dilutes whole-frame means by the cloud's coverage. flip_cloud_exposures is
-the whole frame's FLIP with HDR-FLIP's exposure range taken from the cloud's pixels
-(rpnn.compare.flip_exposures): by default FLIP takes it from the whole frame, whose
-median pixel here is the black sky, and judges the halo at up to 24 stops of gain.
-Per cloud it also estimates the FLIP of the reference's own noise (reference_noise_flip):
-the floor under every FLIP measured against that reference; and every image's FLIP
-against the reference with that noise extrapolated away (flip_noise_free, from an
-extra path-traced image with its own seed), which tells how far a converged reference
-would move the measured FLIP.
-halo_brightness is the image's brightness over the reference's in the thin halo
-around the cloud (reference alpha below 0.01, half the frame): a biased network shows
-there first, since few training points come from such thin regions.
-The reference-noise estimates (reference_noise_relmse, reference_noise_flip,
-flip_noise_free) model the reference's noise as the delta-tracked path tracer's at the
-reference's sample count; in the forced pixels it is lower (a quarter to a half per
-sample), so there they overstate it.
-Writes bench_rpnn.csv, bench_rpnn.json and one error-vs-time PNG per scene. References
-are kept in OUT (NAME_reference_KEY_Nspp.exr and NAME_halo_reference_KEY_Nspp.exr, KEY a
-hash of the scene and seed) and reused by later runs into the same folder, or continued
-when more samples are asked for.
+Per cloud: a converged reference (delta tracked where the cloud covers a pixel, a forced
+first scattering in its halo and edges), every model and the path tracer over ladders of
+samples per pixel; relMSE and HDR-FLIP against the noise-free image, speed-ups at equal
+error. Writes bench_rpnn.csv, .json and a PNG per cloud; references are kept in OUT and
+reused. What each figure means: docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -114,16 +75,12 @@ def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float,
 def converged_reference(scene: RenderScene, key: object, samples: int, seed: int, out: Path,
                         name: str) -> tuple[np.ndarray, float | None]:
     """The reference: the path tracer at `samples` spp, delta tracked where all of a
-    pilot's rays collided (rpnn.neural.plan.pilot_collisions, with this seed: sample
-    indices no image uses) and with a forced first scattering (rpnn.tracing.forced)
-    everywhere else, the halo and edges, where delta tracking's rays leave sparse hits
-    and black pixels the cloud does reach (docs/rpnn.md, "Forced network queries
-    and a converged halo"). Both estimators are unbiased, so each pixel is. Kept as two images
-    (cached_reference): the delta-tracked one of the whole frame, which is what earlier
-    benches compared against, and the forced one of the other pixels only; every pixel's
-    samples are its own, so their combination is exactly the image traced with both
-    estimators at once (tested); the forced image's key holds the pixels it traced. The
-    seconds are the two renders' together, None when either was kept without its time."""
+    pilot's rays collided and with a forced first scattering in the halo and edges,
+    where delta tracking leaves sparse hits (docs/rpnn.md, "Forced network queries and a
+    converged halo"). Kept as two cached images, the delta-tracked frame and the forced
+    pixels (whose key holds those pixels); every pixel's samples are its own, so the
+    combination equals one render with both estimators. The seconds are both renders',
+    None when either was kept without its time."""
     halo = pixels_to_force(scene, seed)
     estimators = np.where(halo, FORCED, SKIPPED).astype(np.int8)
     delta, delta_seconds = cached_reference(
@@ -180,14 +137,10 @@ def flip_noise_free(image: np.ndarray, reference: np.ndarray, reference_samples:
                     path_traced: np.ndarray, path_traced_samples: int) -> float:
     """FLIP of `image` against the reference with the reference's noise extrapolated away.
 
-    Against an image with errors of its own, a noisy reference raises FLIP far less than
-    its own noise FLIP (reference_noise_flip). Blends (1 - c) reference + c path_traced
-    of an independent path-traced image have f = (1 - c)^2 + c^2 R / p = 1, 2, 3 times
-    the reference's noise variance (R, p the two sample counts); FLIP against them is
-    fitted linearly in f and read at f = 0. An estimate: on synthetic images with a
-    known truth it removes most, not all, of the reference noise's share (the residual
-    is 4-55% of that share at 10% reference noise, from the reference's own noise
-    realisation); fits in the noise's standard deviation overshoot badly."""
+    Blends (1 - c) reference + c path_traced of an independent path-traced image have
+    f = (1 - c)^2 + c^2 R / p = 1, 2, 3 times the reference's noise variance (R, p the
+    sample counts); FLIP against them is fitted linearly in f and read at f = 0. An
+    estimate: it removes most, not all, of the reference noise's share (docs/benchmarks.md)."""
     ratio = reference_samples / path_traced_samples
     factors = (1.0, 2.0, 3.0)
     flips = []

@@ -1,18 +1,7 @@
-"""The benchmark scenes of `rpnn bench chart`: one per regime where methods differ.
-
-Every scene is a volume on a grid spanning [-1, 1]^3 (world units), a camera 3
-units away on -Y, one sun and a black sky (the RPNN predicts sun light only, so a sky
-would measure a known omission instead of the method):
-
-- thin: the cumulus at 5 mean free paths across (below the training sizes);
-- medium: the cumulus at 50;
-- dense: the cumulus at 400, an optical depth above 200 along the densest camera ray;
-- backlit: medium, the sun behind the cloud 30 degrees off the view axis;
-- grazing: medium, the sun 3 degrees above the horizon from the side;
-- box: a hard-edged cube with a round hole through it at 50 (a non-cloud shape).
-
-`write_benchmark_scenes` writes the grids and scene files; samples/make_samples.py
-bundles them in samples/bench/.
+"""The benchmark scenes of `rpnn bench chart`, one per regime: thin (5 mean free paths),
+medium (50), dense (400), backlit, grazing and a hard-edged box, on [-1, 1]^3 with one
+sun and a black sky (the RPNN predicts sun light only). samples/make_samples.py bundles
+them in samples/bench/.
 """
 
 from __future__ import annotations

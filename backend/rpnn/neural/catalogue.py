@@ -13,10 +13,8 @@ from .domain import check_domain, cloud_size_mfp, require_one_volume
 from .model_io import ModelFile, load_model
 
 MODELS = Path(__file__).resolve().parent / "models"
-# The default width: the smallest width whose shipped models all meet the accuracy
-# targets in `rpnn bench rpnn` with one explicit bounce, what final renders use (k7-w32
-# misses cloud 1's FLIP); k6-w64 is the most accurate by relMSE with either estimator.
-# See models/README.md beside this module.
+# The default width: the smallest whose shipped models all meet the accuracy targets of
+# `rpnn bench rpnn` with one explicit bounce (models/README.md beside this module).
 DEFAULT_WIDTH = 64
 
 

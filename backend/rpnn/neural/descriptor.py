@@ -1,23 +1,9 @@
 """The hierarchical stencil descriptor of Kallweit et al. 2017, batched in torch.
 
-For a shading point x seen along the unit ray direction `view` and lit from the unit
-direction `toward_light`:
-
-- Local frame (the convention of the public ports): z = toward_light,
-  x = normalize(z cross view), y = x cross z. When view is parallel to the light
-  (z cross view = 0) x is any unit vector perpendicular to z, chosen
-  deterministically from z alone (rpnn.frame.orthonormal_basis).
-- Level k = 0..K-1 holds 5 x 5 x 9 points x + s_k (i x + j y + m z), i, j in -2..2,
-  m in -2..6 (reaching further toward the light), with spacing s_k = s_0 2^k.
-- s_0 is `base_spacing_mfp` mean free paths at grid value 1 (default 0.5, as in the
-  paper's ports): the stencil measures optical, not metric, distance, so one network
-  serves clouds of any size and density scale. Values are raw grid values (density
-  relative to the volume's extinction multiplier).
-- Each level reads the mip level whose voxel size is closest to s_k (never finer
-  than the grid itself), trilinearly, zero outside the volume: coarse levels see
-  box-filtered density instead of aliasing.
-- gamma = acos(view . toward_light) in [0, pi]: 0 when looking straight toward the
-  light (forward scattering), pi when the light is behind the viewer.
+K levels of 5 x 5 x 9 density lookups around a point in a frame aligned with the light,
+spaced 0.5 mean free paths x 2^k (optical, not metric, distance), each from the mip
+level closest to its spacing, plus the angle gamma between view and light. Conventions
+and tests: docs/rpnn.md, "Descriptor".
 """
 
 from __future__ import annotations

@@ -1,11 +1,6 @@
-"""The radiance-predicting network: progressive feeding with residual blocks.
-
-One block per descriptor level, fed from the coarsest level to the finest: block k
-takes the running hidden state h and that level's 225 densities plus gamma, and
-adds W2 relu(W1 [h, level, gamma]) to h. Three more layers map h to the output
-y = log(1 + L_i) for unit sun irradiance; the prediction is expm1(y), and the loss
-(paper, eq. 5) is the mean of (y - log(1 + L_i))^2. The paper's size (K = 10,
-width 200) has about 1.3 M weights.
+"""The radiance-predicting network: progressive feeding with residual blocks, one per
+descriptor level from the coarsest to the finest, then three layers to
+y = log(1 + L_i) at unit sun irradiance (docs/rpnn.md, "Network and training").
 """
 
 from __future__ import annotations

@@ -1,22 +1,9 @@
 """Out-of-distribution detection for RPNN descriptors.
 
-The network is only trustworthy near the descriptors it was trained on. A model
-carries a compact description of that distribution: the mean and the leading
-principal components of its training descriptors (all levels flattened). A
-descriptor's novelty score is
-
-    score = sum_i z_i^2 / lambda_i  +  |r|^2 / mean training |r|^2
-
-with z its coordinates along the components (variances lambda_i) and r the part the
-components do not explain: the Mahalanobis distance inside the training subspace
-plus the normalised reconstruction error outside it (classic PCA novelty detection).
-Descriptors scoring above `threshold`, a high quantile of held-out training scores,
-are out of distribution; the RPNN renderer path-traces those samples instead.
-
-What it catches, measured on the shipped K = 7 model (docs/rpnn.md): grids with
-values above 1 (densities the training never saw), clouds far larger than the
-training sizes, and some sharp-edged shapes; under 0.1% of validation descriptors
-(disjoint clouds) are flagged.
+A model carries the mean and leading principal components of its training descriptors;
+a descriptor's novelty score is its Mahalanobis distance inside that subspace plus its
+normalised reconstruction error outside it. Samples scoring above the model's threshold
+are path-traced instead (docs/rpnn.md, "Out-of-distribution fallback").
 """
 
 from __future__ import annotations

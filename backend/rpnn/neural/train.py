@@ -1,18 +1,7 @@
-"""`rpnn train`: Adam on the log loss over datagen shards; resumable; safetensors only.
-
-Checkpoints (OUT/checkpoint.safetensors: network and Adam tensors; OUT/checkpoint.json:
-epoch, history, settings) are written atomically after every epoch, so an interrupted
-run continues where it stopped. The final model is OUT/model.safetensors + .json
-(rpnn.neural.model_io) with its training domain and validation error, plus OUT/loss.png.
-
-Targets are path-traced with a fixed number of paths, so they are noisy; the
-validation log loss is printed beside its noise floor (the loss a perfect predictor
-would get on these noisy targets, from each target's own variance).
-
-The learning rate follows a cosine from --learning-rate down to --final-learning-rate
-over all epochs (per batch, computed from the step index so a resumed run continues
-on the same curve): against a constant rate it lowered every shipped model's
-validation loss (docs/rpnn.md has the numbers).
+"""`rpnn train`: Adam on the log loss over datagen shards, a cosine learning-rate decay;
+resumable from atomic per-epoch checkpoints; safetensors only. The validation loss is
+printed beside its noise floor, the loss exact L_i would get on the noisy targets
+(docs/rpnn.md, "Network and training").
 """
 
 from __future__ import annotations

@@ -42,9 +42,8 @@ def fractal_noise(resolution: int, octaves: int, rng: np.random.Generator) -> to
 
 def cumulus(shape: CloudShape, seed: int) -> np.ndarray:
     """A float32 density grid in [0, 1] of shape (resolution,)*3."""
-    # On one torch thread: with two, torch.sqrt (2.13, CPU) now and then returned the
-    # second thread's half of the grid off by up to 5e-4 on its first call in a process
-    # (4 processes in 60), so a cloud depended on being the first one a process made.
+    # On one torch thread: with two, torch.sqrt (2.13, CPU) sometimes returned one half of
+    # the grid slightly off on its first call in a process (docs/rpnn.md, "Thread scaling").
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
