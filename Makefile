@@ -1,7 +1,7 @@
 # Two commands do all set-up on a fresh machine:
 #   make demo   render the bundled sample cloud headless through the Blender add-on,
 #               writing out/demo.exr and out/demo.png
-#   make test   run the test suite
+#   make test   run the test suite (make test-fast: without the Blender, bench and train tiers)
 # Both create or reuse the virtual environment .venv (Python 3.11, pinned versions).
 # `make check-install` (run by CI) installs backend/ non-editable into a fresh venv outside
 # the checkout and renders the sample scene with it: a backend host without the repository.
@@ -13,7 +13,7 @@ STAMP := $(VENV)/.installed
 
 BL_EXT = $(VENV)/lib/python3.11/site-packages/bpy/5.0/scripts/addons_core/bl_pkg/cli/blender_ext.py
 
-.PHONY: venv demo test check-install bench-pt bench-rpnn models extension clean
+.PHONY: venv demo test test-fast check-install bench-pt bench-rpnn models extension clean
 
 venv: $(STAMP)
 
@@ -45,6 +45,10 @@ extension: $(STAMP)
 # a Python identifier (a clone into ci-clone/, say).
 test: $(STAMP)
 	$(BIN)/python -m pytest -q --rootdir=tests tests
+
+# Everything but the slow tiers (markers in tests/conftest.py): headless Blender, benchmarks, training.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q --rootdir=tests -m "not blender and not bench and not train" tests
 
 check-install:
 	PYTHON=$(PYTHON) bash .ci/check-install

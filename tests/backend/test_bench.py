@@ -44,6 +44,7 @@ def test_the_dense_scene_has_optical_depth_above_200():
     assert max_optical_depth(values, size_mfp / 2.0) >= 200
 
 
+@pytest.mark.bench
 def test_chart_end_to_end(tmp_path, capsys):
     out = tmp_path / "chart"
     args = ["bench", "chart", "--scenes", str(BUNDLED / "medium.json"), "--resolution", "12",
@@ -101,6 +102,7 @@ def test_frames_turn_the_sun_or_the_camera():
     np.testing.assert_allclose(np.asarray(camera["camera"]["camera_to_world"])[:3, 3], [3.0, 0.0, 0.0], atol=1e-12)
 
 
+@pytest.mark.bench
 def test_flicker_bench_end_to_end(tmp_path):
     out = tmp_path / "flicker"
     assert main(["bench", "flicker", "--resolution", "12", "--frames", "3", "--rpnn-samples", "2",
@@ -260,6 +262,7 @@ def test_halo_brightness_sees_only_the_thin_halo():
     assert np.isnan(halo_brightness(image, np.zeros_like(reference)))
 
 
+@pytest.mark.bench
 def test_bench_rpnn_end_to_end(tmp_path, capsys):
     out = tmp_path / "rpnn"
     args = ["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
@@ -271,7 +274,9 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     assert summary["default"] == "rpnn-k5-w64" and model["spp"] in (1, 2) and model["lowest_flip_spp"] in (1, 2)
     assert model["mean_lowest_flip"] <= model["mean_flip"] and model["speedup_vs_path_tracer_at_equal_error"] > 0
     assert 0 < summary["clouds"][0]["reference_noise_flip"] < model["mean_lowest_flip"]
-    assert len(model["lowest_flip_noise_free_per_cloud"]) == 1 and model["mean_lowest_flip_noise_free"] >= 0
+    # Taking the reference's noise away can only lower FLIP (zero where it is all noise).
+    assert model["lowest_flip_noise_free_per_cloud"] == [model["mean_lowest_flip_noise_free"]]
+    assert 0.0 <= model["mean_lowest_flip_noise_free"] < model["mean_lowest_flip"]
     assert len(model["halo_brightness_per_cloud"]) == 1
     noise = summary["clouds"][0]["reference_noise_relmse"]
     assert model["mean_relmse_without_reference_noise"] == pytest.approx(max(model["mean_relmse"] - noise, 0.0))
@@ -290,6 +295,7 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
     assert _rpnn_errors(out / "bench_rpnn.csv") != first
 
 
+@pytest.mark.bench
 @pytest.mark.parametrize("slow_pass", [0, 1])
 def test_bench_rpnn_times_the_path_tracer_before_and_after_and_keeps_the_faster(tmp_path, monkeypatch, slow_pass):
     import rpnn.bench.rpnn as bench
