@@ -2,6 +2,8 @@
 
 import bpy
 
+from .scene_schema import DEFAULT_MAX_BOUNCES
+
 METHODS = [("RPNN", "RPNN", "Radiance-predicting neural network (fast)"),
            ("PATH_TRACE", "Path Trace", "The backend's reference volume path tracer")]
 
@@ -10,7 +12,7 @@ class RPNNSceneSettings(bpy.types.PropertyGroup):
     method: bpy.props.EnumProperty(name="Method", items=METHODS, default="RPNN")
     samples: bpy.props.IntProperty(name="Samples", default=16, min=1, soft_max=4096,
                                    description="Samples per pixel")
-    max_bounces: bpy.props.IntProperty(name="Max Bounces", default=256, min=0, soft_max=4096,
+    max_bounces: bpy.props.IntProperty(name="Max Bounces", default=DEFAULT_MAX_BOUNCES, min=0, soft_max=4096,
                                        description="Scattering events per path (Cycles: Volume Bounces)")
     explicit_bounces_auto: bpy.props.BoolProperty(
         name="Auto", default=True,

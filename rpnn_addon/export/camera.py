@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import bpy
 
+from .. import scene_schema as schema
+from .errors import ExportError
 
-def matrix_rows(matrix) -> list[list[float]]:
-    return [[float(v) for v in row] for row in matrix]
 
-
-def export_camera(scene: bpy.types.Scene, warnings: list[str]) -> dict:
-    from .scene import ExportError
-
+def export_camera(scene: bpy.types.Scene, warnings: list[str]) -> schema.Camera:
     obj = scene.camera
     cam = obj.data
     if cam.type == "PANO":
@@ -28,15 +25,15 @@ def export_camera(scene: bpy.types.Scene, warnings: list[str]) -> dict:
     location, rotation, _ = obj.matrix_world.decompose()
     matrix = rotation.to_matrix().to_4x4()
     matrix.translation = location
-    return {
-        "projection": "orthographic" if cam.type == "ORTHO" else "perspective",
-        "camera_to_world": matrix_rows(matrix),
-        "focal_length_mm": float(cam.lens),
-        "sensor_width_mm": float(cam.sensor_width),
-        "sensor_height_mm": float(cam.sensor_height),
-        "sensor_fit": cam.sensor_fit.lower(),
-        "shift": [float(cam.shift_x), float(cam.shift_y)],
-        "ortho_scale": float(cam.ortho_scale),
-        "resolution": [width, height],
-        "pixel_aspect": [float(render.pixel_aspect_x), float(render.pixel_aspect_y)],
-    }
+    return schema.Camera(
+        projection="orthographic" if cam.type == "ORTHO" else "perspective",
+        camera_to_world=schema.matrix(matrix),
+        focal_length_mm=float(cam.lens),
+        sensor_width_mm=float(cam.sensor_width),
+        sensor_height_mm=float(cam.sensor_height),
+        sensor_fit=cam.sensor_fit.lower(),
+        shift=(float(cam.shift_x), float(cam.shift_y)),
+        ortho_scale=float(cam.ortho_scale),
+        resolution=(width, height),
+        pixel_aspect=(float(render.pixel_aspect_x), float(render.pixel_aspect_y)),
+    )

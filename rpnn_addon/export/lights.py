@@ -5,9 +5,11 @@ from __future__ import annotations
 import bpy
 from mathutils import Vector
 
+from .. import scene_schema as schema
+
 
 def export_suns_and_unsupported_lights(scene: bpy.types.Scene, view_layer: bpy.types.ViewLayer,
-                                       warnings: list[str]) -> list[dict]:
+                                       warnings: list[str]) -> list[schema.Sun]:
     suns = []
     unsupported = []
     for obj in scene.objects:
@@ -24,30 +26,30 @@ def export_suns_and_unsupported_lights(scene: bpy.types.Scene, view_layer: bpy.t
             unsupported.append(f"{obj.name} (zero scale)")
             continue
         direction.normalize()
-        irradiance = [float(light.energy) * float(c) for c in light.color]
-        suns.append({"direction": list(direction), "irradiance": irradiance, "angle": float(light.angle)})
+        irradiance = tuple(float(light.energy) * float(c) for c in light.color)
+        suns.append(schema.Sun(direction=tuple(direction), irradiance=irradiance, angle=float(light.angle)))
     if unsupported:
         warnings.append("lights not supported by RPNN (only suns are), ignored: " + ", ".join(unsupported))
     return suns
 
 
-def export_world(world: bpy.types.World | None, warnings: list[str]) -> list[float]:
+def export_world(world: bpy.types.World | None, warnings: list[str]) -> schema.Sky:
     """Uniform sky radiance = Background colour x strength."""
     if world is None:
-        return [0.0, 0.0, 0.0]
+        return schema.Sky()
     if not world.use_nodes or world.node_tree is None:
-        return [float(c) for c in world.color]
+        return schema.Sky(radiance=tuple(float(c) for c in world.color))
     tree = world.node_tree
     output = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputWorld" and n.is_active_output), None)
     if output is None or not output.inputs["Surface"].is_linked:
-        return [0.0, 0.0, 0.0]
+        return schema.Sky()
     node = output.inputs["Surface"].links[0].from_node
     if node.bl_idname != "ShaderNodeBackground":
         warnings.append(f"world '{world.name}': '{node.name}' is not a Background node; the sky is exported black")
-        return [0.0, 0.0, 0.0]
+        return schema.Sky()
     color = node.inputs["Color"]
     strength = node.inputs["Strength"]
     if color.is_linked or strength.is_linked:
         warnings.append(f"world '{world.name}': a textured or linked background is not supported; "
                         "using the unlinked colour x strength as a uniform sky")
-    return [float(c) * float(strength.default_value) for c in color.default_value[:3]]
+    return schema.Sky(radiance=tuple(float(c) * float(strength.default_value) for c in color.default_value[:3]))

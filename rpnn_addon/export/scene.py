@@ -9,25 +9,20 @@ from pathlib import Path
 
 import bpy
 
+from .. import scene_schema as schema
 from .camera import export_camera
+from .errors import ExportError
 from .lights import export_suns_and_unsupported_lights, export_world
 from .volumes import export_volume
-
-FORMAT_NAME = "rpnn-scene"
-FORMAT_VERSION = 1
 
 # Object types that are not rendered by RPNN but harmless to ignore silently.
 _SILENT_TYPES = {"CAMERA", "LIGHT", "EMPTY", "ARMATURE", "LATTICE", "LIGHT_PROBE", "SPEAKER"}
 
 
-class ExportError(Exception):
-    """The scene cannot be exported; the message says why and what to do."""
-
-
 @dataclass
 class ExportResult:
     scene_path: Path
-    data: dict
+    data: dict  # the file's content as JSON values
     warnings: list[str] = field(default_factory=list)
 
 
@@ -61,19 +56,17 @@ def export_scene(context: bpy.types.Context, folder: Path, method: str, samples:
         raise ExportError("the scene has no visible volume object: add a Volume (e.g. import a VDB) to render")
     suns = export_suns_and_unsupported_lights(scene, view_layer, warnings)
     sky = export_world(scene.world, warnings)
-    if not suns and max(sky) <= 0.0:
+    if not suns and max(sky.radiance) <= 0.0:
         warnings.append("no sun and a black world: the image will be black")
-    data = {
-        "format": FORMAT_NAME,
-        "version": FORMAT_VERSION,
-        "volumes": volumes,
-        "suns": suns,
-        "sky": {"radiance": sky},
-        "camera": export_camera(scene, warnings),
-        "render": {"method": method, "samples": samples, "seed": seed, "max_bounces": max_bounces},
-    }
+    exported = schema.Scene(volumes=volumes, suns=suns, sky=sky, camera=export_camera(scene, warnings),
+                            render=schema.Render(method=method, samples=samples, seed=seed, max_bounces=max_bounces))
+    try:
+        text = schema.dumps(exported)
+    except schema.SceneFormatError as exc:
+        problem = exc.problem.removeprefix("scene file: ")
+        raise ExportError(f"the scene cannot be written as an RPNN scene file: {problem} ({exc.fix})") from exc
     path = folder / "scene.json"
     tmp = folder / f".scene.json.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps(data, indent=2))
+    tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
-    return ExportResult(path, data, warnings)
+    return ExportResult(path, json.loads(text), warnings)

@@ -94,3 +94,38 @@ def basic_scene(tmp: str, resolution=(24, 16)):
 
 def matrix_list(m: Matrix):
     return [list(row) for row in m]
+
+
+def scatter_material(name="scatter", phase="HENYEY_GREENSTEIN", anisotropy=0.0, diameter=10.0,
+                     color=(0.9, 0.9, 0.9), density=5.0, absorption=True) -> bpy.types.Material:
+    """Attribute("density") x density -> Volume Scatter (+ Volume Absorption through Add Shader)."""
+    material = bpy.data.materials.new(name)
+    material.use_nodes = True
+    tree = material.node_tree
+    tree.nodes.clear()
+    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    attribute = tree.nodes.new("ShaderNodeAttribute")
+    attribute.attribute_name = "density"
+    scale = tree.nodes.new("ShaderNodeMath")
+    scale.operation = "MULTIPLY"
+    scale.inputs[1].default_value = density
+    tree.links.new(attribute.outputs["Fac"], scale.inputs[0])
+    scatter = tree.nodes.new("ShaderNodeVolumeScatter")
+    scatter.phase = phase
+    if phase == "MIE":  # the node shows only the inputs of its phase
+        scatter.inputs["Diameter"].default_value = diameter
+    else:
+        scatter.inputs["Anisotropy"].default_value = anisotropy
+    scatter.inputs["Color"].default_value = (*color, 1)
+    tree.links.new(scale.outputs[0], scatter.inputs["Density"])
+    if not absorption:
+        tree.links.new(scatter.outputs[0], out.inputs["Volume"])
+        return material
+    absorb = tree.nodes.new("ShaderNodeVolumeAbsorption")
+    absorb.inputs["Color"].default_value = (*color, 1)
+    tree.links.new(scale.outputs[0], absorb.inputs["Density"])
+    add = tree.nodes.new("ShaderNodeAddShader")
+    tree.links.new(scatter.outputs[0], add.inputs[0])
+    tree.links.new(absorb.outputs[0], add.inputs[1])
+    tree.links.new(add.outputs[0], out.inputs["Volume"])
+    return material

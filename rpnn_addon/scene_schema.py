@@ -1,0 +1,1 @@
+../backend/rpnn/scene/schema.py
