@@ -19,16 +19,25 @@ uses only Cycles' own semantics:
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 import time
+from pathlib import Path
 
 import bpy
 from mathutils import Matrix, Vector
 
-
-def _matrix(rows) -> Matrix:
-    return Matrix([list(map(float, row)) for row in rows])
+if __package__:
+    from ..scene import schema
+else:
+    # Run as a script by Blender's Python, which need not have the backend's dependencies:
+    # load the (standard-library only) format module from its file.
+    _spec = importlib.util.spec_from_file_location("rpnn_scene_schema",
+                                                   Path(__file__).resolve().parents[1] / "scene" / "schema.py")
+    schema = importlib.util.module_from_spec(_spec)
+    sys.modules[_spec.name] = schema
+    _spec.loader.exec_module(schema)
 
 
 def _reset() -> bpy.types.Scene:
@@ -36,26 +45,26 @@ def _reset() -> bpy.types.Scene:
     return bpy.context.scene
 
 
-def _material(volume: dict) -> bpy.types.Material:
-    material = bpy.data.materials.new(volume.get("name", "volume"))
+def _material(volume: schema.Volume, name: str) -> bpy.types.Material:
+    material = bpy.data.materials.new(name)
     material.use_nodes = True
     tree = material.node_tree
     tree.nodes.clear()
     output = tree.nodes.new("ShaderNodeOutputMaterial")
-    albedo = [float(c) for c in volume["albedo"]] + [1.0]
-    phase = volume.get("phase", {"type": "henyey_greenstein", "g": 0.0})
-    if phase["type"] == "mie":
+    albedo = [*volume.albedo, 1.0]
+    phase = volume.phase
+    if phase.type == "mie":
         # The grid must drive the density through an Attribute node: Cycles bounds a
         # volume by the active voxels of the grids its shader reads.
         attribute = tree.nodes.new("ShaderNodeAttribute")
-        attribute.attribute_name = volume.get("grid", "density")
+        attribute.attribute_name = volume.grid
         scale = tree.nodes.new("ShaderNodeMath")
         scale.operation = "MULTIPLY"
-        scale.inputs[1].default_value = float(volume["density"])
+        scale.inputs[1].default_value = volume.density
         tree.links.new(attribute.outputs["Fac"], scale.inputs[0])
         scatter = tree.nodes.new("ShaderNodeVolumeScatter")
         scatter.phase = "MIE"
-        scatter.inputs["Diameter"].default_value = float(phase["diameter_um"])
+        scatter.inputs["Diameter"].default_value = phase.diameter_um
         scatter.inputs["Color"].default_value = albedo
         absorb = tree.nodes.new("ShaderNodeVolumeAbsorption")
         absorb.inputs["Color"].default_value = albedo
@@ -68,90 +77,94 @@ def _material(volume: dict) -> bpy.types.Material:
     else:
         principled = tree.nodes.new("ShaderNodeVolumePrincipled")
         principled.inputs["Color"].default_value = albedo
-        principled.inputs["Density"].default_value = float(volume["density"])
-        principled.inputs["Anisotropy"].default_value = float(phase.get("g", 0.0))
+        principled.inputs["Density"].default_value = volume.density
+        principled.inputs["Anisotropy"].default_value = phase.g
         principled.inputs["Absorption Color"].default_value = (0.0, 0.0, 0.0, 1.0)
-        principled.inputs["Density Attribute"].default_value = volume.get("grid", "density")
+        principled.inputs["Density Attribute"].default_value = volume.grid
         tree.links.new(principled.outputs[0], output.inputs["Volume"])
     return material
 
 
-def _add_volume(scene: bpy.types.Scene, volume: dict, index: int) -> None:
-    data = bpy.data.volumes.new(volume.get("name", f"volume{index}"))
-    data.filepath = volume["vdb"]
-    data.render.space = volume.get("space", "object").upper()
+def _add_volume(scene: bpy.types.Scene, volume: schema.Volume, index: int) -> None:
+    data = bpy.data.volumes.new(volume.name or f"volume{index}")
+    data.filepath = volume.vdb
+    data.render.space = volume.space.upper()
     data.render.precision = "FULL"
     data.render.clipping = 0.0
     obj = bpy.data.objects.new(data.name, data)
-    obj.matrix_world = _matrix(volume.get("object_to_world", Matrix.Identity(4)))
+    obj.matrix_world = Matrix(volume.object_to_world)
     scene.collection.objects.link(obj)
     data.grids.load()
-    grid = data.grids.get(volume.get("grid", "density"))
+    grid = data.grids.get(volume.grid)
     if grid is None:
-        raise SystemExit(f"{volume['vdb']}: no grid '{volume.get('grid', 'density')}'")
-    expected = _matrix(volume["index_to_world"])
+        raise SystemExit(f"{volume.vdb}: no grid '{volume.grid}'")
+    expected = Matrix(volume.index_to_world)
     actual = obj.matrix_world @ grid.matrix_object
     if max(abs(a - b) for ra, rb in zip(actual, expected) for a, b in zip(ra, rb)) > 1e-5:
         raise SystemExit(f"volumes[{index}]: index_to_world is not object_to_world x the VDB's transform")
-    data.materials.append(_material(volume))
+    data.materials.append(_material(volume, data.name))
 
 
-def _add_sun(scene: bpy.types.Scene, sun: dict, index: int) -> None:
-    irradiance = [float(c) for c in sun["irradiance"]]
-    strength = max(irradiance)
+def _add_sun(scene: bpy.types.Scene, sun: schema.Sun, index: int) -> None:
+    strength = max(sun.irradiance)
     light = bpy.data.lights.new(f"sun{index}", "SUN")
     light.energy = strength
-    light.color = [c / strength for c in irradiance] if strength > 0 else (1.0, 1.0, 1.0)
-    light.angle = float(sun.get("angle", 0.0))
+    light.color = [c / strength for c in sun.irradiance] if strength > 0 else (1.0, 1.0, 1.0)
+    light.angle = sun.angle
     obj = bpy.data.objects.new(light.name, light)
-    direction = Vector(sun["direction"]).normalized()
+    direction = Vector(sun.direction).normalized()
     obj.rotation_mode = "QUATERNION"
     obj.rotation_quaternion = direction.to_track_quat("-Z", "Y")
     scene.collection.objects.link(obj)
 
 
-def _set_world(scene: bpy.types.Scene, radiance) -> None:
+def _set_world(scene: bpy.types.Scene, radiance: tuple[float, float, float]) -> None:
     world = bpy.data.worlds.new("sky")
     world.use_nodes = True
     background = world.node_tree.nodes["Background"]
-    strength = max(float(c) for c in radiance)
-    background.inputs["Color"].default_value = ([float(c) / strength for c in radiance] + [1.0]
+    strength = max(radiance)
+    background.inputs["Color"].default_value = ([c / strength for c in radiance] + [1.0]
                                                 if strength > 0 else (0.0, 0.0, 0.0, 1.0))
     background.inputs["Strength"].default_value = strength
     scene.world = world
 
 
-def _add_camera(scene: bpy.types.Scene, cam: dict) -> None:
+def _add_camera(scene: bpy.types.Scene, cam: schema.Camera) -> None:
     data = bpy.data.cameras.new("camera")
-    if cam["projection"] == "orthographic":
+    if cam.projection == "orthographic":
         data.type = "ORTHO"
-        data.ortho_scale = float(cam.get("ortho_scale", 1.0))
+        data.ortho_scale = cam.ortho_scale
     else:
         data.type = "PERSP"
-        data.lens = float(cam.get("focal_length_mm", 50.0))
-    data.sensor_width = float(cam.get("sensor_width_mm", 36.0))
-    data.sensor_height = float(cam.get("sensor_height_mm", 24.0))
-    data.sensor_fit = cam.get("sensor_fit", "auto").upper()
-    data.shift_x, data.shift_y = (float(v) for v in cam.get("shift", (0.0, 0.0)))
+        data.lens = cam.focal_length_mm
+    data.sensor_width = cam.sensor_width_mm
+    data.sensor_height = cam.sensor_height_mm
+    data.sensor_fit = cam.sensor_fit.upper()
+    data.shift_x, data.shift_y = cam.shift
     data.clip_start = 1e-4
     data.clip_end = 1e6
     obj = bpy.data.objects.new("camera", data)
-    obj.matrix_world = _matrix(cam["camera_to_world"])
+    obj.matrix_world = Matrix(cam.camera_to_world)
     scene.collection.objects.link(obj)
     scene.camera = obj
-    scene.render.resolution_x, scene.render.resolution_y = (int(v) for v in cam["resolution"])
+    scene.render.resolution_x, scene.render.resolution_y = cam.resolution
     scene.render.resolution_percentage = 100
-    scene.render.pixel_aspect_x, scene.render.pixel_aspect_y = (float(v) for v in cam.get("pixel_aspect", (1, 1)))
+    scene.render.pixel_aspect_x, scene.render.pixel_aspect_y = cam.pixel_aspect
 
 
 def build(scene_file: dict, samples: int, seed: int, max_bounces: int, threads: int) -> bpy.types.Scene:
+    """A Cycles scene from a decoded scene file (validated here; VDB paths as given)."""
+    try:
+        source = schema.parse_scene(scene_file)
+    except schema.SceneFormatError as exc:
+        raise SystemExit(str(exc)) from exc
     scene = _reset()
-    for i, volume in enumerate(scene_file["volumes"]):
+    for i, volume in enumerate(source.volumes):
         _add_volume(scene, volume, i)
-    for i, sun in enumerate(scene_file.get("suns", [])):
+    for i, sun in enumerate(source.suns):
         _add_sun(scene, sun, i)
-    _set_world(scene, scene_file.get("sky", {}).get("radiance", (0.0, 0.0, 0.0)))
-    _add_camera(scene, scene_file["camera"])
+    _set_world(scene, source.sky.radiance)
+    _add_camera(scene, source.camera)
     scene.render.engine = "CYCLES"
     cycles = scene.cycles
     cycles.device = "CPU"
@@ -187,8 +200,10 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--save-blend", help="also save the built scene as a .blend")
     args = parser.parse_args(argv)
-    with open(args.scene) as f:
-        scene_file = json.load(f)
+    try:
+        scene_file = schema.loads(schema.read_text(Path(args.scene)))
+    except schema.SceneFormatError as exc:
+        raise SystemExit(str(exc)) from exc
     scene = build(scene_file, args.samples, args.seed, args.max_bounces, args.threads)
     if args.save_blend:
         bpy.ops.wm.save_as_mainfile(filepath=args.save_blend)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import RpnnError
+from ..scene import schema
 from ..scene.format import SceneFile
 
 SCRIPT = Path(__file__).with_name("blender_scene.py")
@@ -32,10 +33,13 @@ def blender_command() -> list[str]:
 
 def resolved_scene_json(scene: SceneFile) -> dict:
     """The scene file with absolute VDB paths, as the Blender script reads it."""
-    data = json.loads(scene.path.read_text())
-    for volume, spec in zip(data["volumes"], scene.volumes):
-        volume["vdb"] = os.fspath(spec.vdb.resolve())
-    return data
+    try:
+        source = schema.read_scene(scene.path)
+    except schema.SceneFormatError as exc:
+        raise RpnnError(exc.problem, exc.fix) from exc
+    for volume, spec in zip(source.volumes, scene.volumes):
+        volume.vdb = os.fspath(spec.vdb.resolve())
+    return schema.to_dict(source)
 
 
 def render_with_cycles(scene: SceneFile, output: Path, samples: int, max_bounces: int, threads: int,
