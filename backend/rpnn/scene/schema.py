@@ -334,14 +334,16 @@ class Camera:
     SECTION = "camera"
     projection: str = _spec(Text(("perspective", "orthographic")))
     camera_to_world: tuple = _spec(Matrix())
-    focal_length_mm: float = _spec(Number(0.0, above=True), 50.0)
-    sensor_width_mm: float = _spec(Number(0.0, above=True), 36.0)
-    sensor_height_mm: float = _spec(Number(0.0, above=True), 24.0)
+    # Lens, sensor and pixel aspect take Blender's own lower limits (and pixel aspect its upper one), so
+    # the view plane's size, sensor / lens x shift, stays finite.
+    focal_length_mm: float = _spec(Number(1.0, MAX_COORDINATE), 50.0)
+    sensor_width_mm: float = _spec(Number(1.0, MAX_COORDINATE), 36.0)
+    sensor_height_mm: float = _spec(Number(1.0, MAX_COORDINATE), 24.0)
     sensor_fit: str = _spec(Text(("auto", "horizontal", "vertical")), "auto")
-    shift: tuple = _spec(Vector(2, Number()), (0.0, 0.0))
-    ortho_scale: float = _spec(Number(0.0, above=True), 1.0)
+    shift: tuple = _spec(Vector(2, Number(-MAX_COORDINATE, MAX_COORDINATE)), (0.0, 0.0))
+    ortho_scale: float = _spec(Number(0.0, MAX_COORDINATE, above=True), 1.0)
     resolution: tuple = _spec(Resolution())
-    pixel_aspect: tuple = _spec(Vector(2, Number(0.0, above=True)), (1.0, 1.0))
+    pixel_aspect: tuple = _spec(Vector(2, Number(1.0, 200.0)), (1.0, 1.0))
 
 
 @dataclass(kw_only=True)
