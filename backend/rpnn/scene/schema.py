@@ -433,7 +433,8 @@ def parse_scene(data: Any) -> Scene:
     version = data.get("version")
     if isinstance(version, bool) or version != FORMAT_VERSION:
         raise SceneFormatError(f"scene file: unknown version {_shown(version)} (this backend reads version "
-                               f"{FORMAT_VERSION})", "re-export the scene with a matching add-on, or update the backend")
+                               f"{FORMAT_VERSION})",
+                               "re-export the scene with a matching add-on, or update the backend")
     return _parse_object(Scene, data, "")
 
 
