@@ -2,9 +2,10 @@
 
 Rays are given in world space with a unit direction, so the ray parameter t is a
 world distance everywhere. The ray is mapped into array coordinates (see
-rpnn.volume.grid) and walked through the coarse majorant cells with a 3D DDA; inside
-a cell the exponential free-flight sample uses the cell's majorant and restarts at
-the cell's exit, which is exact because the exponential distribution is memoryless.
+rpnn.volume.grid) and cut into segments by the majorant cells it crosses
+(`majorant_segments`, after pbrt-v4's majorant iterator); inside a segment the
+exponential free-flight sample uses the segment's majorant and restarts at its end,
+which is exact because the exponential distribution is memoryless.
 
 - `sample_free_flight`: delta tracking; returns the first real collision distance,
   distributed with density sigma_t(t) T(t), or inf.
@@ -13,6 +14,10 @@ the cell's exit, which is exact because the exponential distribution is memoryle
 - `majorant_depth`: the majorant's optical depth along a ray;
   `ratio_tracked_collision`: a collision estimate from every tentative point of
   ratio tracking (rpnn.tracing.forced).
+
+Every tracker stops after MAX_TRACKING_STEPS tentative points on one ray and treats
+the rest of the ray as opaque, so a ray always ends (bias: docs/path-tracer.md,
+"Tracking step cap").
 """
 
 import math
@@ -24,6 +29,10 @@ from ..volume.grid import CELL, EXTINCTION
 
 _ROULETTE_BELOW = 0.1
 _ROULETTE_SURVIVAL = 0.5
+# Tentative points one tracker draws on one ray at most. The volume check
+# (rpnn.volume.grid.check_optical_thickness) keeps a ray's majorant depth, the mean
+# number of points, far below it.
+MAX_TRACKING_STEPS = 1 << 20
 
 
 @njit(cache=True, inline="always")
@@ -37,8 +46,7 @@ def density_at(values, qx, qy, qz):
     ix = int(fx)
     iy = int(fy)
     iz = int(fz)
-    # No corner inside first: half of a descriptor's lookups end here, and testing this
-    # before the interior made its kernel 1.2x faster (docs/rpnn.md, "Process settings").
+    # No corner inside first: half of a descriptor's lookups end here (docs/rpnn.md, "Process settings").
     if ix < -1 or iy < -1 or iz < -1 or ix >= nx or iy >= ny or iz >= nz:
         return 0.0
     tx = qx - fx
@@ -91,11 +99,11 @@ def _slab(o, d, lo, hi):
 
 
 @njit(cache=True, inline="always")
-def _dda_start(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max):
-    """A 3D DDA over the majorant cells along the ray, from where it enters the grid's
-    box (one voxel wider than the voxel centres) to t_end = min(t_max, its exit):
-    (t, t_end, array-space origin and direction, first cell, steps, t per cell
-    crossed, t of the next crossing per axis). t >= t_end: the ray misses the grid."""
+def majorant_segments(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max):
+    """The ray's majorant iterator: a 3D DDA over the majorant cells, from where the ray
+    enters the grid's box (one voxel wider than the voxel centres) to min(t_max, its
+    exit). Returns the ray in array coordinates (origin, direction) for density lookups
+    and the iterator state that `next_segment` advances."""
     cell = row[CELL]
     qox, qoy, qoz = to_array_space(row, ox, oy, oz)
     qdx, qdy, qdz = to_array_direction(row, dx, dy, dz)
@@ -125,13 +133,21 @@ def _dda_start(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max):
     next_x = ((cx + (1 if mdx > 0.0 else 0)) - mox) / mdx if mdx != 0.0 else math.inf
     next_y = ((cy + (1 if mdy > 0.0 else 0)) - moy) / mdy if mdy != 0.0 else math.inf
     next_z = ((cz + (1 if mdz > 0.0 else 0)) - moz) / mdz if mdz != 0.0 else math.inf
-    return (t, t_end, qox, qoy, qoz, qdx, qdy, qdz, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z,
-            next_x, next_y, next_z)
+    return (qox, qoy, qoz, qdx, qdy, qdz,
+            (t, t_end, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z, next_x, next_y, next_z, True))
 
 
 @njit(cache=True, inline="always")
-def _dda_step(majorant, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z, next_x, next_y, next_z):
-    """Cross into the next majorant cell: (cell, next crossings, still inside the grid)."""
+def next_segment(majorant, sigma_scale, segments):
+    """The next segment of the ray: (more, t0, t1, majorant extinction over [t0, t1),
+    the iterator after it); more is False once the ray has left the grid or reached
+    t_max."""
+    (t, t_end, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z, next_x, next_y, next_z,
+     inside) = segments
+    if not inside or t >= t_end:
+        return False, t, t, 0.0, segments
+    t_exit = min(next_x, next_y, next_z, t_end)
+    mu = majorant[cx, cy, cz] * sigma_scale
     mx, my, mz = majorant.shape
     if next_x <= next_y and next_x <= next_z:
         cx += step_x
@@ -145,46 +161,48 @@ def _dda_step(majorant, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, de
         cz += step_z
         next_z += delta_z
         inside = 0 <= cz < mz
-    return cx, cy, cz, next_x, next_y, next_z, inside
+    return (True, t, t_exit, mu,
+            (t_exit, t_end, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z, next_x, next_y, next_z,
+             inside))
 
 
 @njit(cache=True)
 def _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, ratio):
-    """Shared DDA walk. With ratio=False: delta tracking, returns (t_hit or inf, 1, state).
-    With ratio=True: ratio tracking up to t_max, returns (inf, T estimate, state)."""
+    """Delta tracking (ratio=False): (t_hit or inf, 1, state, steps). Ratio tracking up
+    to t_max (ratio=True): (inf, T estimate, state, steps). steps counts the tentative
+    points; past MAX_TRACKING_STEPS the ray ends as if opaque there."""
     sigma_scale = row[EXTINCTION]
-    (t, t_end, qox, qoy, qoz, qdx, qdy, qdz, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z,
-     next_x, next_y, next_z) = _dda_start(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max)
+    qox, qoy, qoz, qdx, qdy, qdz, segments = majorant_segments(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max)
     tr = 1.0
-    if t >= t_end or sigma_scale <= 0.0:
-        return math.inf, tr, state
-    while t < t_end:
-        t_exit = min(next_x, next_y, next_z, t_end)
-        mu = majorant[cx, cy, cz] * sigma_scale
+    steps = 0
+    while True:
+        more, t, t_exit, mu, segments = next_segment(majorant, sigma_scale, segments)
+        if not more:
+            break
         if mu > 0.0:
             while True:
                 u, state = next_uniform(state)
                 t -= math.log(1.0 - u) / mu
                 if t >= t_exit:
                     break
+                steps += 1
+                if steps > MAX_TRACKING_STEPS:
+                    if ratio:
+                        return math.inf, 0.0, state, steps
+                    return t, tr, state, steps
                 sigma = density_at(values, qox + t * qdx, qoy + t * qdy, qoz + t * qdz) * sigma_scale
                 if ratio:
                     tr *= 1.0 - sigma / mu
                     if tr < _ROULETTE_BELOW:
                         u, state = next_uniform(state)
                         if u >= _ROULETTE_SURVIVAL:
-                            return math.inf, 0.0, state
+                            return math.inf, 0.0, state, steps
                         tr /= _ROULETTE_SURVIVAL
                 else:
                     u, state = next_uniform(state)
                     if u * mu < sigma:
-                        return t, tr, state
-        t = t_exit
-        cx, cy, cz, next_x, next_y, next_z, inside = _dda_step(majorant, cx, cy, cz, step_x, step_y, step_z, delta_x,
-                                                              delta_y, delta_z, next_x, next_y, next_z)
-        if not inside:
-            break
-    return math.inf, tr, state
+                        return t, tr, state, steps
+    return math.inf, tr, state, steps
 
 
 @njit(cache=True)
@@ -192,46 +210,41 @@ def majorant_depth(values, majorant, row, ox, oy, oz, dx, dy, dz):
     """The majorant's optical depth along the whole ray (the integral of the majorant
     extinction): the mean number of tentative collisions a tracker draws on it."""
     sigma_scale = row[EXTINCTION]
-    (t, t_end, _, _, _, _, _, _, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z,
-     next_x, next_y, next_z) = _dda_start(values, majorant, row, ox, oy, oz, dx, dy, dz, math.inf)
+    _, _, _, _, _, _, segments = majorant_segments(values, majorant, row, ox, oy, oz, dx, dy, dz, math.inf)
     depth = 0.0
-    while t < t_end:
-        t_exit = min(next_x, next_y, next_z, t_end)
-        depth += majorant[cx, cy, cz] * sigma_scale * (t_exit - t)
-        t = t_exit
-        cx, cy, cz, next_x, next_y, next_z, inside = _dda_step(majorant, cx, cy, cz, step_x, step_y, step_z, delta_x,
-                                                              delta_y, delta_z, next_x, next_y, next_z)
-        if not inside:
+    while True:
+        more, t0, t1, mu, segments = next_segment(majorant, sigma_scale, segments)
+        if not more:
             break
+        depth += mu * (t1 - t0)
     return depth
 
 
 @njit(cache=True)
-def ratio_tracked_collision(values, majorant, row, ox, oy, oz, dx, dy, dz, rate_scale, state):
-    """A collision estimate along the whole ray by ratio tracking: tentative points at
-    rate_scale x the majorant (rate lambda >= sigma_t), each weighted w_i = T_i sigma_t /
-    lambda, T_i the ratio-tracking estimate of the transmittance up to it. Returns
-    (sum of w_i, distance of one point chosen with probability w_i / sum, estimate of
-    T(0, inf), state). For any f, E[sum_i w_i f(t_i)] = integral of sigma_t(t) T(0, t)
-    f(t) dt (Campbell's theorem, and each T_i is unbiased given the point), so sum x
-    f(chosen) estimates that integral; sum itself estimates 1 - T(0, inf)."""
+def _reservoir_walk(values, majorant, row, ox, oy, oz, dx, dy, dz, rate_scale, state):
+    """ratio_tracked_collision, and the count of its tentative points (past
+    MAX_TRACKING_STEPS the ray ends as if opaque there)."""
     sigma_scale = row[EXTINCTION]
-    (t, t_end, qox, qoy, qoz, qdx, qdy, qdz, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z,
-     next_x, next_y, next_z) = _dda_start(values, majorant, row, ox, oy, oz, dx, dy, dz, math.inf)
+    qox, qoy, qoz, qdx, qdy, qdz, segments = majorant_segments(values, majorant, row, ox, oy, oz, dx, dy, dz,
+                                                               math.inf)
     tr = 1.0
     total = 0.0
     chosen = math.inf
-    if t >= t_end or sigma_scale <= 0.0:
-        return total, chosen, tr, state
-    while t < t_end:
-        t_exit = min(next_x, next_y, next_z, t_end)
-        rate = majorant[cx, cy, cz] * sigma_scale * rate_scale
+    steps = 0
+    while True:
+        more, t, t_exit, mu, segments = next_segment(majorant, sigma_scale, segments)
+        if not more:
+            break
+        rate = mu * rate_scale
         if rate > 0.0:
             while True:
                 u, state = next_uniform(state)
                 t -= math.log(1.0 - u) / rate
                 if t >= t_exit:
                     break
+                steps += 1
+                if steps > MAX_TRACKING_STEPS:
+                    return total, chosen, 0.0, state, steps
                 ratio = density_at(values, qox + t * qdx, qoy + t * qdy, qoz + t * qdz) * sigma_scale / rate
                 if ratio > 0.0:
                     w = tr * ratio
@@ -243,25 +256,41 @@ def ratio_tracked_collision(values, majorant, row, ox, oy, oz, dx, dy, dz, rate_
                     if tr < _ROULETTE_BELOW:
                         u, state = next_uniform(state)
                         if u >= _ROULETTE_SURVIVAL:
-                            return total, chosen, 0.0, state
+                            return total, chosen, 0.0, state, steps
                         tr /= _ROULETTE_SURVIVAL
-        t = t_exit
-        cx, cy, cz, next_x, next_y, next_z, inside = _dda_step(majorant, cx, cy, cz, step_x, step_y, step_z, delta_x,
-                                                              delta_y, delta_z, next_x, next_y, next_z)
-        if not inside:
-            break
+    return total, chosen, tr, state, steps
+
+
+@njit(cache=True)
+def ratio_tracked_collision(values, majorant, row, ox, oy, oz, dx, dy, dz, rate_scale, state):
+    """A collision estimate along the whole ray by ratio tracking: tentative points at
+    rate_scale x the majorant (rate lambda >= sigma_t), each weighted w_i = T_i sigma_t /
+    lambda, T_i the ratio-tracking estimate of the transmittance up to it. Returns
+    (sum of w_i, distance of one point chosen with probability w_i / sum, estimate of
+    T(0, inf), state). For any f, E[sum_i w_i f(t_i)] = integral of sigma_t(t) T(0, t)
+    f(t) dt (Campbell's theorem, and each T_i is unbiased given the point), so sum x
+    f(chosen) estimates that integral; sum itself estimates 1 - T(0, inf)."""
+    total, chosen, tr, state, _ = _reservoir_walk(values, majorant, row, ox, oy, oz, dx, dy, dz, rate_scale, state)
     return total, chosen, tr, state
+
+
+@njit(cache=True)
+def tracking_steps(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, ratio):
+    """The tentative points delta (ratio=False) or ratio tracking draws on the ray, and
+    the state after it: a step count above MAX_TRACKING_STEPS means the cap ended it."""
+    _, _, state, steps = _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, ratio)
+    return steps, state
 
 
 @njit(cache=True)
 def sample_free_flight(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state):
     """Distance to the first real collision before t_max (inf if none)."""
-    t, _, state = _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, False)
+    t, _, state, _ = _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, False)
     return t, state
 
 
 @njit(cache=True)
 def transmittance(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state):
     """Unbiased estimate of exp(-integral of sigma_t over [0, t_max])."""
-    _, tr, state = _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, True)
+    _, tr, state, _ = _walk(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max, state, True)
     return tr, state
