@@ -10,9 +10,11 @@ import numpy as np
 
 from .scene.build import RenderScene
 from .tracing.image import DELTA_TRACKED, FORCED, SKIPPED, render_samples
+from .tracing.pacing import Pacer
 
-# progress(samples_done, samples_total) -> None; raise to cancel (e.g. KeyboardInterrupt).
-Progress = Callable[[int, int], None]
+# progress(samples_done, samples_total) -> None, called after every chunk of pixels, so
+# samples_done may be fractional; raise to cancel (e.g. KeyboardInterrupt).
+Progress = Callable[[float, int], None]
 
 
 @dataclass
@@ -56,13 +58,21 @@ def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces:
                          f"{estimators.shape} {estimators.dtype}")
     if len(scene.media) != 1 and np.any(estimators == FORCED):
         raise ValueError(f"a forced first scattering traces one volume, the scene has {len(scene.media)}")
+    pixels = camera.height * camera.width
+    traced_samples = 0.0  # pixel samples, skipped pixels included: a pass's progress is its share of pixels
+
+    def chunk_done(work: float) -> None:
+        nonlocal traced_samples
+        traced_samples += work
+        if progress is not None:
+            progress(first + traced_samples / pixels, samples)
+
+    pacer = Pacer(chunk_done)
     start = time.perf_counter()
     while done < samples:
         end = min(samples, done + batch)
-        render_samples(*args, cam, seed, done, end, 1, estimators, max_bounces, accum)
+        render_samples(*args, cam, seed, done, end, 1, estimators, max_bounces, accum, pacer)
         done = end
-        if progress is not None:
-            progress(done, samples)
     seconds = time.perf_counter() - start
     # seconds and paths count this call's work only
     traced = int(np.count_nonzero(estimators != SKIPPED))

@@ -11,11 +11,11 @@ from ..tracing.forced import forced_collision
 from ..tracing.image import spread_pixel
 from ..tracing.integrator import (R2_ALPHA_1, R2_ALPHA_2, STREAM_BOUNCES, STREAM_FORCED_QUERIES, STREAM_PIXELS,
                                   STREAM_STRATA, camera_ray, sample_collision, scatter_vertex, spread_stride)
+from ..tracing.pacing import Pacer
 
 
-@njit(cache=True, parallel=True)
 def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, forced, hit, position, direction,
-                      weight):
+                      weight, pacer: Pacer | None = None) -> None:
     """Where the camera ray of sample index `sample` of every pixel scatters: the points
     where the RPNN renderer queries the network (hit, position, and the ray's direction).
     A delta-tracked pixel takes the first real collision, with render_samples' random
@@ -23,11 +23,19 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, for
     scattering's point (rpnn.tracing.forced) on a stream of its own, hit wherever a
     tentative point meets density, with weight sum(w), its estimate of the ray's
     collision probability. Either way weight x f(point), summed over hits, estimates
-    the integral of sigma_t T f along the ray."""
+    the integral of sigma_t T f along the ray. Runs in chunks (rpnn.tracing.pacing)."""
+    n = hit.shape[0] * hit.shape[1]
+    (pacer or Pacer()).run(_camera_collisions_chunk, n, 1, values, majorants, rows, suns, sky, cam, seed, sample,
+                           forced, hit, position, direction, weight, spread_stride(n))
+
+
+@njit(cache=True, parallel=True)
+def _camera_collisions_chunk(values, majorants, rows, suns, sky, cam, seed, sample, forced, hit, position, direction,
+                             weight, stride, k0, k1):
+    """camera_collisions for iterations k0..k1 of its spread pixel order."""
     height, width = hit.shape
     n = height * width
-    stride = spread_stride(n)
-    for k in prange(n):
+    for k in prange(k0, k1):
         pixel, px, py = spread_pixel(k, stride, n, width)
         if forced[py, px]:
             ox, oy, oz, dx, dy, dz, state = camera_ray(cam, seed, STREAM_FORCED_QUERIES, pixel, px, py, sample)
@@ -49,9 +57,8 @@ def camera_collisions(values, majorants, rows, suns, sky, cam, seed, sample, for
             direction[py, px, 2] = dz
 
 
-@njit(cache=True, parallel=True)
 def scatter_onward(values, majorants, rows, points, directions, phases, strata, bounces, seed, sample,
-                   hit, position, direction, throughput):
+                   hit, position, direction, throughput, pacer: Pacer | None = None) -> None:
     """From points[i] (reached travelling along directions[i], phase row phases[i]),
     `bounces` phase-sampled, delta-tracked scatterings: hit[i] says whether all of
     them collided; position, direction are the last collision and the ray that reached
@@ -62,10 +69,19 @@ def scatter_onward(values, majorants, rows, points, directions, phases, strata, 
     The first bounce's direction is stratified over the samples of a stratum (strata[i],
     the point's pixel): sample k takes the R2 lattice point k with a random shift per
     stratum (a Cranley-Patterson rotation), so each direction still follows the phase
-    function exactly while a pixel's samples cover it evenly instead of clumping."""
+    function exactly while a pixel's samples cover it evenly instead of clumping. Runs in
+    chunks (rpnn.tracing.pacing)."""
     n = points.shape[0]
-    stride = spread_stride(n)
-    for k in prange(n):
+    (pacer or Pacer()).run(_scatter_onward_chunk, n, bounces, values, majorants, rows, points, directions, phases,
+                           strata, bounces, seed, sample, hit, position, direction, throughput, spread_stride(n))
+
+
+@njit(cache=True, parallel=True)
+def _scatter_onward_chunk(values, majorants, rows, points, directions, phases, strata, bounces, seed, sample,
+                          hit, position, direction, throughput, stride, k0, k1):
+    """scatter_onward for iterations k0..k1 of its spread point order."""
+    n = points.shape[0]
+    for k in prange(k0, k1):
         i = k * stride % n
         state = seed_state(seed, STREAM_BOUNCES * 0x100000000 + i, sample)
         shift = seed_state(seed, STREAM_STRATA * 0x100000000 + strata[i], 0)

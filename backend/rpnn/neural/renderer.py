@@ -62,6 +62,7 @@ from ..render import Progress, RenderResult
 from ..scene.build import RenderScene
 from ..tracing.image import render_samples
 from ..tracing.inscatter import estimate_inscattered
+from ..tracing.pacing import Pacer
 from .descriptor import compute_descriptor
 from .domain import require_one_volume
 from .kernels import camera_collisions, scatter_onward
@@ -103,10 +104,27 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     distribution = model.distribution if fallback_paths > 0 else None
     max_bounces = int(model.domain.get("max_bounces", 256))
     estimators = plan.estimators
+    # Progress within a sample pass follows the path-traced pixels, which take this share
+    # of a pass (measured on the last pass; the network's part is reported when it ends).
+    traced_share = 0.5
+    traced_work = 0.0
+
+    def chunk_done(work: float) -> None:
+        nonlocal traced_work
+        traced_work += work
+        if progress is not None:
+            progress(s + traced_share * traced_work / pass_work, samples)
+
+    pacer = Pacer(chunk_done)
+    quiet = Pacer()
+    pass_work = float(plan.count * h * w)
     for s in range(samples):
+        pass_started = time.perf_counter()
+        traced_work = 0.0
         # Scattering orders 1..explicit_bounces + 1 and the sky: the path tracer cut there.
-        render_samples(*args, cam, seed, s, s + 1, plan.count, estimators, explicit_bounces, path_traced)
-        camera_collisions(*args, cam, seed, s, plan.forced, hit, position, direction, collision_weight)
+        render_samples(*args, cam, seed, s, s + 1, plan.count, estimators, explicit_bounces, path_traced, pacer)
+        traced_seconds = time.perf_counter() - pass_started
+        camera_collisions(*args, cam, seed, s, plan.forced, hit, position, direction, collision_weight, quiet)
         rows_hit, cols_hit = np.nonzero(hit)  # the same row-major order as position[hit]
         points, views = position[hit], direction[hit]
         weight = albedo * collision_weight[hit][:, None]
@@ -115,7 +133,7 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
             points_on, views_on, throughput = np.zeros_like(points), np.zeros_like(points), np.zeros_like(points)
             pixels = rows_hit.astype(np.int64) * w + cols_hit  # a pixel's bounces are stratified over its samples
             scatter_onward(values, majorants, rows, points, views, np.tile(medium.phase, (len(points), 1)), pixels,
-                           explicit_bounces, seed, s, onward, points_on, views_on, throughput)
+                           explicit_bounces, seed, s, onward, points_on, views_on, throughput, quiet)
             rows_hit, cols_hit = rows_hit[onward], cols_hit[onward]
             points, views, weight = points_on[onward], views_on[onward], weight[onward] * throughput[onward]
         network_samples += len(points)  # the queries: bounces that escaped ask nothing
@@ -129,6 +147,7 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
             scattered[index] = torch.from_numpy(traced.mean).float()
             fell_back[rows_hit[index], cols_hit[index]] += 1.0
         predicted_sum[rows_hit, cols_hit] += scattered.numpy() * weight
+        traced_share = traced_seconds / max(time.perf_counter() - pass_started, 1e-9)
         if progress is not None:
             progress(s + 1, samples)
     seconds = time.perf_counter() - started

@@ -16,6 +16,7 @@ from numba import njit, prange
 
 from .forced import forced_trace
 from .integrator import STREAM_FORCED, STREAM_PIXELS, camera_ray, spread_stride, trace
+from .pacing import Pacer
 
 # Estimator codes of render_samples' pixels (int8).
 DELTA_TRACKED = 0
@@ -32,20 +33,29 @@ def spread_pixel(k, stride, n, width):
     return pixel, pixel - py * width, py
 
 
-@njit(cache=True, parallel=True)
 def render_samples(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, times, estimators,
-                   max_bounces, accum):
+                   max_bounces, accum, pacer: Pacer | None = None) -> None:
     """Add samples [first_sample x times, last_sample x times) of every pixel into
     accum (H, W, 4): RGB radiance and alpha = 1 - transmittance along the camera ray,
     by the pixel's estimator (estimators[y, x]): DELTA_TRACKED, one binary estimate per
     sample, did the camera ray collide; FORCED (one medium only), the ratio-tracked
     transmittance; SKIPPED pixels are left as they are. `times` > 1 traces
     several consecutive sample indices per pass (the RPNN renderer's path-traced samples
-    per network sample); the caller divides by the count."""
+    per network sample); the caller divides by the count. Runs in chunks of pixels
+    (rpnn.tracing.pacing), `pacer`'s or a fresh one's."""
+    n = accum.shape[0] * accum.shape[1]
+    (pacer or Pacer()).run(_render_samples_chunk, n, (last_sample - first_sample) * times, values, majorants, rows,
+                           suns, sky, cam, seed, first_sample, last_sample, times, estimators, max_bounces, accum,
+                           spread_stride(n))
+
+
+@njit(cache=True, parallel=True)
+def _render_samples_chunk(values, majorants, rows, suns, sky, cam, seed, first_sample, last_sample, times,
+                          estimators, max_bounces, accum, stride, k0, k1):
+    """render_samples for iterations k0..k1 of its spread pixel order."""
     height, width, _ = accum.shape
     n = height * width
-    stride = spread_stride(n)
-    for k in prange(n):
+    for k in prange(k0, k1):
         pixel, px, py = spread_pixel(k, stride, n, width)
         estimator = estimators[py, px]
         if estimator == SKIPPED:

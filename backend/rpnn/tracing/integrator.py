@@ -29,6 +29,7 @@ from ..rng import next_uniform, seed_state
 from ..phase import PHASE_PARAMS
 from ..volume.grid import ALBEDO_START, PHASE_START
 from .medium import sample_free_flight, transmittance
+from .pacing import Pacer
 
 # Random streams: separate seeds for image pixels, for L_i query points, for the
 # RPNN renderer's explicit bounces, for the shifts of its stratified first bounce and for
@@ -45,12 +46,10 @@ STREAM_FORCED_QUERIES = 5
 _PLASTIC = 1.324717957244746
 R2_ALPHA_1 = 1.0 / _PLASTIC
 R2_ALPHA_2 = 1.0 / (_PLASTIC * _PLASTIC)
-# Load balance of the parallel kernels. A path's cost depends on where it goes, and
-# numba splits a prange statically (one contiguous block per thread under the OpenMP
-# and workqueue layers), so the thread whose rows held most of the cloud did most of
-# the work (two threads 1.2-1.3x one). The kernels visit their pixels or points in a
-# spread order instead (`spread_stride`): any contiguous block is then a sample of the
-# whole image, whichever threading layer a process gets.
+# Load balance: numba splits a prange statically into contiguous blocks and a path's
+# cost depends on where it goes, so the kernels visit their pixels or points in a spread
+# order (`spread_stride`), which makes any contiguous block (a thread's share, a chunk)
+# a sample of the whole image (docs/rpnn.md, "load balance").
 
 
 @njit(cache=True)
@@ -172,16 +171,26 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
     return r, g, b, collided_first, state
 
 
-@njit(cache=True, parallel=True)
 def inscattered_samples(values, majorants, rows, point_suns, sky, points, directions, phases, counts,
-                        seed, first_sample, max_bounces, sums, sums_sq):
+                        seed, first_sample, max_bounces, sums, sums_sq, pacer: Pacer | None = None) -> None:
     """For point i, add `counts[i]` samples of L_i(points[i], directions[i]) (sample
     indices first_sample[i] onward) into sums[i] and their squares into sums_sq[i].
     `phases[i]` is the phase parameter row at the point and `point_suns[i]` (S, 7)
-    the suns lighting it (training data gives every point its own light)."""
+    the suns lighting it (training data gives every point its own light). Runs in
+    chunks (rpnn.tracing.pacing)."""
     n = points.shape[0]
-    stride = spread_stride(n)
-    for k in prange(n):
+    work = max(1.0, float(counts.mean())) if n else 1.0
+    (pacer or Pacer()).run(_inscattered_samples_chunk, n, work, values, majorants, rows, point_suns, sky, points,
+                           directions, phases, counts, seed, first_sample, max_bounces, sums, sums_sq,
+                           spread_stride(n))
+
+
+@njit(cache=True, parallel=True)
+def _inscattered_samples_chunk(values, majorants, rows, point_suns, sky, points, directions, phases, counts,
+                               seed, first_sample, max_bounces, sums, sums_sq, stride, k0, k1):
+    """inscattered_samples for iterations k0..k1 of its spread point order."""
+    n = points.shape[0]
+    for k in prange(k0, k1):
         i = k * stride % n
         suns = point_suns[i]
         x = points[i, 0]
