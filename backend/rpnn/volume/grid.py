@@ -9,6 +9,7 @@ outside the active box, so the medium occupies the open box -1 < q < n.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +20,11 @@ from ..errors import RpnnError
 from ..phase import PHASE_PARAMS
 
 MAJORANT_CELL = 8  # voxels per majorant cell edge
+# The largest optical thickness of one voxel (along its longest edge) a volume may have.
+# A dense cloud has about 1-100 per voxel; far beyond that a volume is an opaque solid,
+# and its rays would need more tracking steps than the tracker's cap (MAX_TRACKING_STEPS
+# in rpnn.tracing.medium) allows.
+MAX_VOXEL_OPTICAL_THICKNESS = 1e4
 
 # Layout of a packed medium row (float64), read by rpnn.tracing.medium.
 WORLD_TO_ARRAY = slice(0, 12)  # 3x4 affine, world point -> array coordinates q
@@ -45,6 +51,7 @@ class Medium:
 
     def __post_init__(self) -> None:
         check_densities(self.values, self.name)
+        check_optical_thickness(self.values, self.extinction, self.index_to_world, self.name)
         self.majorant = torch.from_numpy(majorant_grid(self.values.cpu().numpy(), MAJORANT_CELL)).to(
             self.values.device)
 
@@ -89,6 +96,21 @@ def check_densities(values: torch.Tensor, name: str) -> None:
     if float(values.min()) < 0.0:
         raise RpnnError(f"volume '{name}': the density grid has negative values (min {float(values.min()):g})",
                         "clamp densities to be >= 0 before export")
+
+
+def check_optical_thickness(values: torch.Tensor, extinction: float, index_to_world: np.ndarray, name: str) -> None:
+    """Refuse a volume whose densest voxel is optically thicker than MAX_VOXEL_OPTICAL_THICKNESS."""
+    if not math.isfinite(extinction) or extinction < 0.0:
+        raise RpnnError(f"volume '{name}': the density scale is {extinction:g}", "use a finite density >= 0")
+    voxel = float(np.linalg.norm(np.asarray(index_to_world, dtype=np.float64)[:3, :3], axis=0).max())
+    peak = float(values.max())
+    thickness = peak * extinction * voxel
+    if thickness > MAX_VOXEL_OPTICAL_THICKNESS:
+        raise RpnnError(f"volume '{name}': its densest voxel has an optical thickness of {thickness:.3g} (grid value "
+                        f"{peak:.3g} x density {extinction:.3g} x voxel size {voxel:.3g}), far beyond any cloud "
+                        f"(about 1-100 per voxel); the renderer accepts up to {MAX_VOXEL_OPTICAL_THICKNESS:g}",
+                        f"lower the volume's density, or scale its grid values by "
+                        f"{0.1 * MAX_VOXEL_OPTICAL_THICKNESS / thickness:.2g} or less")
 
 
 @njit(cache=True, parallel=True)
