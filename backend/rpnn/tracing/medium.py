@@ -134,7 +134,7 @@ def majorant_segments(values, majorant, row, ox, oy, oz, dx, dy, dz, t_max):
     next_y = ((cy + (1 if mdy > 0.0 else 0)) - moy) / mdy if mdy != 0.0 else math.inf
     next_z = ((cz + (1 if mdz > 0.0 else 0)) - moz) / mdz if mdz != 0.0 else math.inf
     return (qox, qoy, qoz, qdx, qdy, qdz,
-            (t, t_end, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z, next_x, next_y, next_z, True))
+            (t, t_end, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z, next_x, next_y, next_z, False))
 
 
 @njit(cache=True, inline="always")
@@ -143,27 +143,29 @@ def next_segment(majorant, sigma_scale, segments):
     the iterator after it); more is False once the ray has left the grid or reached
     t_max."""
     (t, t_end, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z, next_x, next_y, next_z,
-     inside) = segments
-    if not inside or t >= t_end:
+     pending) = segments
+    if pending:  # step out of the last segment's cell first (lazily, as pbrt's iterator does)
+        mx, my, mz = majorant.shape
+        if next_x <= next_y and next_x <= next_z:
+            cx += step_x
+            next_x += delta_x
+            inside = 0 <= cx < mx
+        elif next_y <= next_z:
+            cy += step_y
+            next_y += delta_y
+            inside = 0 <= cy < my
+        else:
+            cz += step_z
+            next_z += delta_z
+            inside = 0 <= cz < mz
+        if not inside:
+            t = t_end
+    if t >= t_end:
         return False, t, t, 0.0, segments
     t_exit = min(next_x, next_y, next_z, t_end)
-    mu = majorant[cx, cy, cz] * sigma_scale
-    mx, my, mz = majorant.shape
-    if next_x <= next_y and next_x <= next_z:
-        cx += step_x
-        next_x += delta_x
-        inside = 0 <= cx < mx
-    elif next_y <= next_z:
-        cy += step_y
-        next_y += delta_y
-        inside = 0 <= cy < my
-    else:
-        cz += step_z
-        next_z += delta_z
-        inside = 0 <= cz < mz
-    return (True, t, t_exit, mu,
+    return (True, t, t_exit, majorant[cx, cy, cz] * sigma_scale,
             (t_exit, t_end, cx, cy, cz, step_x, step_y, step_z, delta_x, delta_y, delta_z, next_x, next_y, next_z,
-             inside))
+             True))
 
 
 @njit(cache=True)
