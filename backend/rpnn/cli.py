@@ -76,6 +76,9 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
     render.add_argument("--progress", choices=("bar", "lines", "none"), default="bar",
                         help="progress on stderr: a bar, JSON lines for other programs, or nothing")
+    render.add_argument("--denoise", choices=("off", "oidn"), default="off",
+                        help="denoise the image with Open Image Denoise (HDR, albedo guide; alpha as rendered) "
+                             "before writing it; recorded in the EXR header and the JSON line (see docs/denoise.md)")
 
     compare = sub.add_parser("compare", help="error metrics of an image against a reference",
                              description="relMSE (eps 0.01), mean HDR-FLIP and mean ratio of TEST against REFERENCE.")

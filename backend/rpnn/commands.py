@@ -58,13 +58,19 @@ def render_command(args: argparse.Namespace) -> None:
     else:
         with progress_reporter(args.progress, "path tracing", samples, "spp") as progress:
             result = render_path_traced(scene, samples, seed, max_bounces, progress)
-    write_exr(args.output, result.rgba, None if result.fallback is None else {"fallback": result.fallback})
+    rgba, denoised = result.rgba, {}
+    if args.denoise == "oidn":
+        from .denoise import denoise_scene_render
+        rgba, denoised = denoise_scene_render(result.rgba, scene_file)
+    write_exr(args.output, rgba, None if result.fallback is None else {"fallback": result.fallback},
+              {"rpnn_denoise": json.dumps(denoised or {"denoiser": "off"})})
     if args.preview is not None:
-        write_png(args.preview, to_srgb8(result.rgba[..., :3]))
+        write_png(args.preview, to_srgb8(rgba[..., :3]))
     print(json.dumps({"output": str(args.output), "method": method, "samples": samples, "render_seconds": round(result.seconds, 3),
                       "total_seconds": round(time.perf_counter() - started, 3),
                       "paths_per_second": round(result.paths / max(result.seconds, 1e-9)),
                       **({"explicit_bounces": bounces} if method == "rpnn" else {}),
+                      "denoise": denoised or {"denoiser": "off"},
                       **({"fallback_fraction": round(result.fallback_fraction, 6)} if result.fallback is not None
                          else {})}))
 

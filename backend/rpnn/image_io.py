@@ -17,9 +17,10 @@ from .atomic import atomic_path
 from .errors import RpnnError
 
 
-def write_exr(path: Path, rgba: np.ndarray, extra: dict[str, np.ndarray] | None = None) -> None:
+def write_exr(path: Path, rgba: np.ndarray, extra: dict[str, np.ndarray] | None = None,
+              attributes: dict[str, str] | None = None) -> None:
     """Write an (H, W, 4) image as float32 R, G, B, A channels, plus `extra` (H, W)
-    channels by name. Extra names carry no layer prefix ('fallback', not
+    channels by name and `attributes` as string header attributes (how it was made). Extra names carry no layer prefix ('fallback', not
     'rpnn.fallback'): Blender reads any layered EXR as a multilayer image, which the
     compositor and Image Editor treat differently; unprefixed extras it ignores."""
     rgba = np.asarray(rgba, dtype=np.float32)
@@ -31,6 +32,10 @@ def write_exr(path: Path, rgba: np.ndarray, extra: dict[str, np.ndarray] | None 
             raise ValueError(f"extra channel '{name}' must be a new unprefixed name of shape {rgba.shape[:2]}")
         channels[name] = np.ascontiguousarray(plane, dtype=np.float32)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for name, value in (attributes or {}).items():
+        if name in header or not isinstance(value, str):
+            raise ValueError(f"attribute '{name}' must be a new name with a string value")
+        header[name] = value
     with atomic_path(path) as tmp:
         with OpenEXR.File(header, channels) as exr:
             exr.write(os.fspath(tmp))
