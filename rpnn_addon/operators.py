@@ -62,6 +62,8 @@ class _BackendRender:
             self.report({"WARNING"}, warning)
         command = [*configured_backend(context), "render", str(result.scene_path), "-o", str(self.output),
                    "--method", BACKEND_METHOD[self.method], "--samples", str(samples), "--progress", "lines"]
+        if settings.denoise:
+            command += ["--denoise", "oidn"]
         if self.method == "RPNN":
             bounces = "auto" if settings.explicit_bounces_auto else str(settings.explicit_bounces)
             command += ["--explicit-bounces", bounces]

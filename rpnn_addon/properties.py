@@ -21,6 +21,10 @@ class RPNNSceneSettings(bpy.types.PropertyGroup):
                     "counts; 1: closer to the path-traced result at 128 samples and more (less of the network's "
                     "bias), noisier below")
     seed: bpy.props.IntProperty(name="Seed", default=0, min=0)
+    denoise: bpy.props.BoolProperty(
+        name="Denoise", default=False,
+        description="Denoise the backend's render with Open Image Denoise (albedo guide), as Cycles' denoiser "
+                    "does; fewer samples for a smooth image, at the cost of some fine detail")
     model: bpy.props.StringProperty(name="Model", subtype="FILE_PATH",
                                     description="RPNN model file (empty: the shipped model)")
     output_dir: bpy.props.StringProperty(name="Output", subtype="DIR_PATH",

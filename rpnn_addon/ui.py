@@ -10,6 +10,7 @@ def draw_rpnn_panel(layout: bpy.types.UILayout, context: bpy.types.Context) -> N
     layout.prop(settings, "method")
     layout.prop(settings, "samples")
     layout.prop(settings, "max_bounces")
+    layout.prop(settings, "denoise")
     if settings.method == "RPNN":
         row = layout.row(align=True)
         count = row.row(align=True)
