@@ -14,6 +14,10 @@ uses only Cycles' own semantics:
 - sky: constant World background;
 - camera: the same framing fields; box pixel filter of width 1 so a pixel averages
   over its square like our tracer; no denoising, no adaptive sampling, no clamping.
+
+`--denoise` and `--adaptive` (the benchmark's artist settings only) turn on Cycles'
+OpenImageDenoise with albedo and normal passes, and adaptive sampling at Blender's
+default noise threshold 0.01.
 """
 
 from __future__ import annotations
@@ -177,6 +181,22 @@ def build(scene_file: dict, samples: int, seed: int, max_bounces: int, threads: 
     return scene
 
 
+def use_artist_settings(scene: bpy.types.Scene, denoise: bool, adaptive: bool) -> None:
+    """Cycles' OIDN denoiser with albedo + normal guides and/or adaptive sampling at
+    Blender's defaults, as artists render (never for references)."""
+    cycles = scene.cycles
+    if denoise:
+        cycles.use_denoising = True
+        cycles.denoiser = "OPENIMAGEDENOISE"
+        cycles.denoising_input_passes = "RGB_ALBEDO_NORMAL"
+        cycles.denoising_prefilter = "ACCURATE"
+        cycles.denoising_quality = "HIGH"
+    if adaptive:
+        cycles.use_adaptive_sampling = True
+        cycles.adaptive_threshold = 0.01
+        cycles.adaptive_min_samples = 0
+
+
 def main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(description="Render an RPNN scene file with Cycles.")
     parser.add_argument("scene")
@@ -186,10 +206,13 @@ def main(argv: list[str]) -> None:
     parser.add_argument("--max-bounces", type=int, required=True)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--save-blend", help="also save the built scene as a .blend")
+    parser.add_argument("--denoise", action="store_true", help="OIDN with albedo and normal passes")
+    parser.add_argument("--adaptive", action="store_true", help="adaptive sampling, threshold 0.01")
     args = parser.parse_args(argv)
     with open(args.scene) as f:
         scene_file = json.load(f)
     scene = build(scene_file, args.samples, args.seed, args.max_bounces, args.threads)
+    use_artist_settings(scene, args.denoise, args.adaptive)
     if args.save_blend:
         bpy.ops.wm.save_as_mainfile(filepath=args.save_blend)
     scene.render.filepath = args.output

@@ -39,13 +39,17 @@ def resolved_scene_json(scene: SceneFile) -> dict:
 
 
 def render_with_cycles(scene: SceneFile, output: Path, samples: int, max_bounces: int, threads: int,
-                       seed: int = 0, timeout: float | None = None) -> CyclesRender:
+                       seed: int = 0, timeout: float | None = None, denoise: bool = False,
+                       adaptive: bool = False) -> CyclesRender:
+    """Render with Cycles; `denoise` (OIDN, albedo + normal passes) and `adaptive`
+    (adaptive sampling) are the benchmark's artist settings, off for references."""
     with tempfile.TemporaryDirectory() as tmp:
         scene_json = Path(tmp) / "scene.json"
         scene_json.write_text(json.dumps(resolved_scene_json(scene)))
         command = blender_command() + [os.fspath(scene_json), os.fspath(Path(output).resolve()),
                                        "--samples", str(samples), "--seed", str(seed),
                                        "--max-bounces", str(max_bounces), "--threads", str(threads)]
+        command += ["--denoise"] * denoise + ["--adaptive"] * adaptive
         proc = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     marker = [line for line in proc.stdout.splitlines() if line.startswith("RPNN_CYCLES ")]
     if proc.returncode != 0 or not marker:
