@@ -171,6 +171,10 @@ def _parser() -> argparse.ArgumentParser:
     chart.add_argument("--models", type=Path, nargs="*",
                        help="model files (default: the shipped ones; the first is then the default model)")
     chart.add_argument("--resolution", type=_positive_int, help="override the image width (height keeps the aspect)")
+    chart.add_argument("--resolutions", help="comma-separated image widths, every scene at each (e.g. 128,512)")
+    chart.add_argument("--optical-depth-sweep", action="store_true",
+                       help="add one validation cloud at albedo 1.0 and density x1, x5, x20, with references "
+                            "that do not truncate paths (bounce limit 100000; the bias left is reported)")
     chart.add_argument("--reference-samples", type=_positive_int, default=8192)
     chart.add_argument("--pt-ladder", default="1,4,16,64,256,1024", help="path tracer samples per pixel")
     chart.add_argument("--cycles-ladder", default="1,4,16,64,256,1024", help="Cycles samples per pixel")

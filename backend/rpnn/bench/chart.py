@@ -24,6 +24,18 @@ for that error (log-log interpolation along its ladder, extrapolated with its la
 segment beyond it) over the RPNN's time; and each method's lowest error on its
 ladder (`--resummarize` recomputes all of this from OUT/chart.csv). Writes chart.csv, chart.json, chart.md, one PNG per scene and
 chart.png with every scene's relMSE panel.
+
+Denoised rungs (docs/denoise.md): Cycles with its OpenImageDenoise (albedo + normal
+passes), with adaptive sampling off and on, timed inside Cycles; our path tracer and
+the default RPNN with rpnn.denoise (albedo guide) on each ladder image, timed as the
+render plus the denoiser. The summary's time ratios give, for the RPNN and the RPNN +
+OIDN at their converged rungs, every baseline's time for that error over theirs, and
+each one's time for it per 1920x1080 frame (its time scaled by the pixel count).
+`--resolutions` renders every scene at several widths; `--optical-depth-sweep` adds one
+validation cloud at albedo 1.0 and its density x1, x5, x20 (SWEEP_FACTORS), rendered
+and referenced with a bounce limit of SWEEP_MAX_BOUNCES; the summary records the bias
+that limit leaves, bounded by the mean a limit ten times lower loses on the same seed,
+and what Cycles' cap of CYCLES_MAX_BOUNCES loses.
 """
 
 from __future__ import annotations
@@ -34,6 +46,7 @@ import hashlib
 import json
 import math
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +54,7 @@ import numpy as np
 from ..process import set_threads
 from ..compare import hdr_flip, relmse
 from ..cycles.runner import render_with_cycles
+from ..denoise import albedo_guide, denoise_rgba, scene_albedo
 from ..errors import RpnnError
 from ..image_io import read_exr, to_srgb8, write_exr, write_png
 from ..neural.model_io import load_model
@@ -50,12 +64,21 @@ from ..neural.domain import check_domain, cloud_size_mfp
 from ..neural.renderer import render_rpnn
 from ..scene.build import build_render_scene
 from ..scene.format import SceneFile, load_scene_file
-from .common import (cached_reference, converged_rung, error_without_reference_noise, reference_noise, scene_copy,
-                     time_to_reach)
+from .common import cached_reference, converged_rung, error_without_reference_noise, reference_noise, scene_copy
+from .rpnn import validation_scene
 
 BUNDLED = Path(__file__).resolve().parents[3] / "samples" / "bench"
 REFERENCE_SEED = 10_000
 LADDER_SEED = 1
+SWEEP_FACTORS = (1, 5, 20)
+SWEEP_SIZE_MFP = 50.0  # the x1 cloud's extent in mean free paths (the training sizes)
+# Albedo 1.0 ends paths only where they leave the cloud; at x20 (1000 mean free paths) a
+# few diffuse for thousands of scatterings, so the limit is far above that.
+SWEEP_MAX_BOUNCES = 100_000
+CYCLES_MAX_BOUNCES = 1024  # Cycles' hard maximum of volume_bounces: it truncates the sweep's paths there
+FRAME_PIXELS = 1920 * 1080
+CYCLES_VARIANTS = {"Cycles": {}, "Cycles + OIDN": {"denoise": True},
+                   "Cycles + OIDN, adaptive": {"denoise": True, "adaptive": True}}
 
 
 def _ladder(text: str, option: str) -> list[int]:
@@ -66,6 +89,37 @@ def _ladder(text: str, option: str) -> list[int]:
     if len(ladder) < 2 or ladder[0] < 1:
         raise RpnnError(f"{option} needs at least two positive sample counts", f"e.g. {option} 1,2,4,8")
     return ladder
+
+
+def denoised(rgba: np.ndarray, scene_file: SceneFile) -> tuple[np.ndarray, float]:
+    """A ladder image denoised as `rpnn render --denoise oidn` does, and the seconds it took."""
+    started = time.perf_counter()
+    image = denoise_rgba(rgba, albedo_guide(rgba, scene_albedo(scene_file)))
+    return image, time.perf_counter() - started
+
+
+def sweep_scenes(folder: Path, width: int) -> list[Path]:
+    """Scene files of validation cloud 0 at albedo 1.0 and density x SWEEP_FACTORS, with
+    the sweep's bounce limit."""
+    paths = []
+    for factor in SWEEP_FACTORS:
+        data = validation_scene(0, folder, width, SWEEP_SIZE_MFP * factor, 64)
+        data["volumes"][0].update(albedo=[1.0] * 3, name=f"validation 0, albedo 1.0, density x{factor}")
+        data["render"]["max_bounces"] = SWEEP_MAX_BOUNCES
+        path = folder / f"sweep_x{factor}.json"
+        path.write_text(json.dumps(data))
+        paths.append(path)
+    return paths
+
+
+def truncation_bias(scene_file: SceneFile, samples: int, limit: int) -> float:
+    """The relative mean radiance a bounce limit of `limit` loses against the scene's own
+    limit: the relative difference of same-seed renders (each path's random numbers do not
+    depend on the limit, so the difference is what paths cut at `limit` would carry)."""
+    scene = build_render_scene(scene_file)
+    full = render_path_traced(scene, samples, REFERENCE_SEED, scene_file.render.max_bounces).rgba[..., :3].mean()
+    short = render_path_traced(scene, samples, REFERENCE_SEED, limit).rgba[..., :3].mean()
+    return float((full - short) / max(full, 1e-12))
 
 
 def _reference(scene_file: SceneFile, samples: int, out: Path, name: str) -> tuple[np.ndarray, float | None]:
@@ -150,7 +204,7 @@ def _speedup(rpnn_row: dict, rows: list[dict], metric: str) -> dict:
     errors = np.array([r[metric] for r in rows])
     target = rpnn_row[metric]
     if target >= errors.min():
-        return {"value": time_to_reach(target, times, errors) / rpnn_row["seconds"], "kind": "interpolated"}
+        return {"value": _first_time_at(target, times, errors) / rpnn_row["seconds"], "kind": "interpolated"}
     if metric == "flip":
         return {"value": float(times.max()) / rpnn_row["seconds"], "kind": "at least"}
     slope = math.log(errors[-1] / errors[-2]) / math.log(times[-1] / times[-2])
@@ -160,14 +214,33 @@ def _speedup(rpnn_row: dict, rows: list[dict], metric: str) -> dict:
     return {"value": seconds / rpnn_row["seconds"], "kind": "extrapolated"}
 
 
+def _first_time_at(target: float, times: np.ndarray, errors: np.ndarray) -> float:
+    """When a ladder (rungs in time order) first reaches `target`, at least its lowest error:
+    log-log interpolation into the first rung at or below it. A denoised ladder's error
+    need not fall monotonically, so this takes the first crossing rather than sorting by
+    error. Above the first rung's error: extrapolated back along a falling first segment."""
+    order = np.argsort(times)
+    times, errors = times[order], errors[order]
+    i = int(np.argmax(errors <= target))
+    if i == 0:
+        if len(errors) < 2 or errors[1] >= errors[0]:
+            return float(times[0])
+        i = 1
+    slope = math.log(times[i] / times[i - 1]) / math.log(errors[i] / errors[i - 1])
+    return float(times[i - 1] * math.exp(slope * math.log(target / errors[i - 1])))
+
+
 def bench_chart(args: argparse.Namespace) -> None:
     if args.resummarize:
         resummarize(args.out)
         return
     set_threads(args.threads)
-    scenes = args.scenes or sorted(BUNDLED.glob("*.json"))
-    if not scenes:
+    scenes = [Path(p) for p in args.scenes] if args.scenes is not None else sorted(BUNDLED.glob("*.json"))
+    if not scenes and not args.optical_depth_sweep:
         raise RpnnError(f"no benchmark scenes in '{BUNDLED}'", "pass --scenes, or run samples/make_samples.py")
+    if args.resolution is not None and args.resolutions is not None:
+        raise RpnnError("--resolution and --resolutions were both given", "use --resolutions alone, e.g. 128,512")
+    widths = [args.resolution] if args.resolutions is None else _widths(args.resolutions)
     pt_ladder = _ladder(args.pt_ladder, "--pt-ladder")
     cycles_ladder = _ladder(args.cycles_ladder, "--cycles-ladder")
     rpnn_ladder = _ladder(args.rpnn_ladder, "--rpnn-ladder")
@@ -178,9 +251,14 @@ def bench_chart(args: argparse.Namespace) -> None:
     rows: list[dict] = []
     summary: dict = {"threads": args.threads, "reference_samples": args.reference_samples, "scenes": []}
     with tempfile.TemporaryDirectory() as tmp:
-        for scene_path in scenes:
-            name = Path(scene_path).stem
-            scene_file = load_scene_file(scene_copy(Path(scene_path), args.resolution, Path(tmp), f"{name}.json"))
+        runs = [(path, width) for width in widths for path in scenes]
+        if args.optical_depth_sweep:
+            sweep = Path(tmp) / "sweep"
+            sweep.mkdir()
+            runs += [(path, width) for width in widths for path in sweep_scenes(sweep, width or 128)]
+        for scene_path, width in runs:
+            name = scene_path.stem if len(widths) == 1 else f"{scene_path.stem}@{width}"
+            scene_file = load_scene_file(scene_copy(scene_path, width, Path(tmp), f"{name}.json"))
             scene = build_render_scene(scene_file)
             max_bounces = scene_file.render.max_bounces
             title = f"{name}: {scene_file.volumes[0].name.split(': ', 1)[-1]} ({scene_file.camera.width}x" \
@@ -199,14 +277,21 @@ def bench_chart(args: argparse.Namespace) -> None:
             for spp in pt_ladder:
                 result = render_path_traced(scene, spp, LADDER_SEED, max_bounces)
                 record("path tracer", "path_trace", spp, result.seconds, result.rgba)
-            for spp in [] if args.no_cycles else cycles_ladder:
-                exr = Path(tmp) / f"{name}_cycles_{spp}.exr"
-                run = render_with_cycles(scene_file, exr, spp, max_bounces, args.threads, seed=LADDER_SEED)
-                record("Cycles", "cycles", spp, run.seconds, read_exr(exr))
+                image, seconds = denoised(result.rgba, scene_file)
+                record("path tracer + OIDN", "path_trace", spp, result.seconds + seconds, image)
+            for label, variant in CYCLES_VARIANTS.items():
+                for spp in [] if args.no_cycles else cycles_ladder:
+                    seconds, image = cycles_rung(scene_file, Path(tmp) / f"{name}_cycles.exr", spp, args.threads,
+                                                 **variant)
+                    record(label, "cycles", spp, seconds, image)
             default = select_model(cloud_size_mfp(scene)).stem if args.models is None else model_paths[0].stem
             series = [(f"RPNN {stem}", stem, 4) for stem in models]
             series.append(("RPNN default, no fallback", default, 0))
-            warnings = check_domain(models[default], scene_file, scene)
+            try:
+                warnings = check_domain(models[default], scene_file, scene)
+            except RpnnError as exc:  # e.g. the sweep's densest cloud: outside every model's training
+                warnings, series = [f"no RPNN rungs: {exc}"], []
+                print(f"  {warnings[0]}", flush=True)
             for label, stem, fallback_paths in series:
                 model = models[stem]
                 check_domain(model, scene_file, scene)
@@ -215,14 +300,41 @@ def bench_chart(args: argparse.Namespace) -> None:
                     result = render_rpnn(scene, model, spp, LADDER_SEED, fallback_paths=fallback_paths)
                     record(label, "rpnn", spp, result.seconds, result.rgba, model=stem,
                            fallback_fraction=result.fallback_fraction)
+                    if stem == default and fallback_paths:
+                        image, seconds = denoised(result.rgba, scene_file)
+                        record("RPNN default + OIDN", "rpnn", spp, result.seconds + seconds, image, model=stem,
+                               fallback_fraction=result.fallback_fraction)
                 if stem == default and fallback_paths:
                     write_png(out / f"{name}_rpnn.png", to_srgb8(result.rgba[..., :3]))
                     write_exr(out / f"{name}_rpnn.exr", result.rgba, {"fallback": result.fallback})
             _plot(rows, name, title, out / f"{name}.png")
-            summary["scenes"].append(scene_entry(rows, name, default, args.reference_samples,
-                                                 {"title": title, "warnings": warnings,
-                                                  "reference_seconds": reference_seconds}))
+            facts = {"title": title, "warnings": warnings, "reference_seconds": reference_seconds,
+                     "pixels": scene_file.camera.width * scene_file.camera.height, "max_bounces": max_bounces}
+            if scene_path.stem.startswith("sweep_"):
+                spp = min(64, args.reference_samples)
+                # Paths cut at N / 10 carry more than those cut at N: a bound on the reference's bias.
+                facts["truncation_bias_bound"] = truncation_bias(scene_file, spp, max_bounces // 10)
+                facts["cycles_truncation_bias"] = truncation_bias(scene_file, spp, CYCLES_MAX_BOUNCES)
+            summary["scenes"].append(scene_entry(rows, name, default, args.reference_samples, facts))
     write_results(out, rows, summary)
+
+
+def cycles_rung(scene_file: SceneFile, exr: Path, spp: int, threads: int, denoise: bool = False,
+                adaptive: bool = False) -> tuple[float, np.ndarray]:
+    """One Cycles ladder rung (raw, or with the artist settings): its seconds and image."""
+    run = render_with_cycles(scene_file, exr, spp, scene_file.render.max_bounces, threads, seed=LADDER_SEED,
+                             denoise=denoise, adaptive=adaptive)
+    return run.seconds, read_exr(exr)
+
+
+def _widths(text: str) -> list[int]:
+    try:
+        widths = sorted({int(v) for v in text.split(",")})
+    except ValueError:
+        widths = []
+    if not widths or widths[0] < 1:
+        raise RpnnError(f"--resolutions '{text}' is not a list of image widths", "e.g. --resolutions 128,512")
+    return widths
 
 
 def write_results(out: Path, rows: list[dict], summary: dict) -> None:
@@ -248,9 +360,10 @@ def resummarize(out: Path) -> None:
         summary = json.loads((out / "chart.json").read_text())
     except FileNotFoundError as exc:
         raise RpnnError(f"{exc.filename} is missing", "run rpnn bench chart into that folder first") from exc
-    keep = ("title", "warnings", "reference_seconds")
+    keep = ("title", "warnings", "reference_seconds", "pixels", "max_bounces", "truncation_bias_bound",
+            "cycles_truncation_bias")
     summary["scenes"] = [scene_entry(rows, s["scene"], s["default_model"], summary["reference_samples"],
-                                     {k: s[k] for k in keep}) for s in summary["scenes"]]
+                                     {k: s[k] for k in keep if k in s}) for s in summary["scenes"]]
     write_results(out, rows, summary)
 
 
@@ -267,8 +380,17 @@ def scene_entry(rows: list[dict], scene: str, default: str, reference_samples: i
                 for r in rows if r["scene"] == scene and r["label"] == label]
 
     pt_rows, cycles_rows, rpnn_rows = series("path tracer"), series("Cycles"), series(f"RPNN {default}")
-    entry = {"scene": scene, "default_model": default, **facts, "reference_noise_relmse": noise,
-             "fallback_fraction": rpnn_rows[-1]["fallback_fraction"]}
+    labels = list(dict.fromkeys(r["label"] for r in rows if r["scene"] == scene))
+    entry = {"scene": scene, "default_model": default, **facts, "reference_noise_relmse": noise}
+    entry["lowest_error"] = {label: {m: min(r[m] for r in series(label)) for m in ("relmse", "flip")}
+                             for label in labels}
+    baselines = [label for label in BASELINES if label in labels]
+    entry["time_ratios"] = {subject: time_ratios(series(subject), {b: series(b) for b in baselines},
+                                                 facts.get("pixels"))
+                            for subject in (f"RPNN {default}", "RPNN default + OIDN") if subject in labels}
+    if not rpnn_rows:
+        return entry
+    entry["fallback_fraction"] = rpnn_rows[-1]["fallback_fraction"]
 
     def at_equal(metric: str) -> dict:
         at = converged_rung(rpnn_rows, metric)
@@ -282,10 +404,28 @@ def scene_entry(rows: list[dict], scene: str, default: str, reference_samples: i
         next(r["relmse"] for r in rpnn_rows if r["spp"] == entry["relmse"]["spp"]), noise)[1]
     entry["relmse_as_measured"] = at_equal("relmse")
     entry["flip"] = at_equal("flip")
-    labels = list(dict.fromkeys(r["label"] for r in rows if r["scene"] == scene))
-    entry["lowest_error"] = {label: {m: min(r[m] for r in series(label)) for m in ("relmse", "flip")}
-                             for label in labels}
     return entry
+
+
+BASELINES = ("path tracer", "path tracer + OIDN", *CYCLES_VARIANTS)
+
+
+def time_ratios(subject: list[dict], baselines: dict[str, list[dict]], pixels: int | None) -> dict:
+    """Per metric (relMSE without the reference's noise, FLIP): the subject's converged rung,
+    every baseline's equal-error time over the subject's time there (as `_speedup`), and
+    each one's minutes for that error per 1920x1080 frame (time x frame pixels / pixels)."""
+    ratios = {}
+    for metric in ("relmse_without_reference_noise", "flip"):
+        at = converged_rung(subject, metric)
+        entry = {"error": at[metric], "spp": at["spp"], "seconds": at["seconds"],
+                 "vs": {label: _speedup(at, rows, metric) for label, rows in baselines.items() if len(rows) > 1}}
+        if pixels:
+            scale = FRAME_PIXELS / pixels / 60.0
+            entry["frame_minutes"] = {"subject": at["seconds"] * scale, **{
+                label: None if r["value"] is None else r["value"] * at["seconds"] * scale
+                for label, r in entry["vs"].items()}}
+        ratios[metric] = entry
+    return ratios
 
 
 def summary_table(summary: dict) -> str:
@@ -305,7 +445,7 @@ def summary_table(summary: dict) -> str:
     lines = ["| scene | RPNN model | fallback | relMSE − reference noise (spp, s) | speed-up vs PT / Cycles "
              "(as measured) | FLIP (spp, s) | speed-up vs PT / Cycles | reference noise (relMSE) |",
              "|---|---|---:|---|---|---|---|---:|"]
-    for s in summary["scenes"]:
+    for s in (s for s in summary["scenes"] if "relmse" in s):
         e, measured, f = s["relmse"], s["relmse_as_measured"], s["flip"]
         lines.append(f"| {s['scene']} | {s['default_model']} | {s['fallback_fraction']:.1%} | "
                      f"{'≤ ' if not e['resolved'] else ''}{e['rpnn']:.4f} ({e['spp']}, {e['seconds']:.1f} s) | "
@@ -327,4 +467,33 @@ def summary_table(summary: dict) -> str:
         cells = [f"{s['lowest_error'][label]['relmse']:.4f} / {s['lowest_error'][label]['flip']:.3f}"
                  if label in s["lowest_error"] else "—" for s in summary["scenes"]]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + ratio_table(summary, ratio)) + "\n"
+
+
+def ratio_table(summary: dict, ratio) -> list[str]:
+    """Markdown lines: equal-relMSE and equal-FLIP time ratios of every baseline against the
+    RPNN and the RPNN + OIDN, with minutes per 1920x1080 frame; the sweep's bias bounds."""
+    baselines = list(dict.fromkeys(b for s in summary["scenes"] for t in s.get("time_ratios", {}).values()
+                                   for b in t["flip"]["vs"]))
+    lines = ["", "Equal-error time ratios (the baseline's time for the subject's converged error over the "
+             "subject's time; relMSE without the reference's noise), and minutes per 1920x1080 frame at that "
+             "error (subject, then each baseline):", "",
+             "| scene | subject | metric | error (spp, s) | " + " | ".join(baselines) + " | min/1080p frame |",
+             "|---|---|---|---|" + "---|" * len(baselines) + "---|"]
+    for s in summary["scenes"]:
+        for subject, metrics in s.get("time_ratios", {}).items():
+            for metric, t in metrics.items():
+                minutes = t.get("frame_minutes", {})
+                frame = " / ".join("—" if minutes.get(k) is None else f"{minutes[k]:.2g}"
+                                   for k in ["subject", *baselines] if k in minutes)
+                lines.append(f"| {s['scene']} | {subject} | {'relMSE' if metric.startswith('relmse') else 'FLIP'} "
+                             f"| {t['error']:.4g} ({t['spp']}, {t['seconds']:.2f} s) | "
+                             + " | ".join(ratio(t["vs"].get(b)) for b in baselines) + f" | {frame or '—'} |")
+    sweep = [s for s in summary["scenes"] if "truncation_bias_bound" in s]
+    if sweep:
+        lines += ["", "Optical-depth sweep (albedo 1.0): the references' bounce limit and the bias it leaves "
+                  "(bounded by the relative mean a limit ten times lower loses on the same seed), and the "
+                  f"relative mean Cycles' own limit of {CYCLES_MAX_BOUNCES} volume bounces loses:", ""]
+        lines += [f"- {s['scene']}: limit {s['max_bounces']}, bias ≤ {abs(s['truncation_bias_bound']):.2g}; "
+                  f"Cycles loses {s['cycles_truncation_bias']:.2g}" for s in sweep]
+    return lines
