@@ -109,10 +109,23 @@ class BackendProcess:
 
     def error_message(self) -> str:
         """The backend's own error message, or the tail of what it printed."""
-        errors = [i for i, line in enumerate(self._log) if line.startswith("rpnn: error:")]
-        if errors:
-            return "\n".join(self._log[errors[-1]:])[len("rpnn: error: "):].strip()
-        tail = "\n".join(self._log[-8:]).strip()
-        code = self._proc.returncode
-        how = f"was killed by signal {-code}" if code is not None and code < 0 else f"exited with status {code}"
-        return f"the backend {how}" + (f": {tail}" if tail else "")
+        return error_message(self._log, self._proc.returncode)
+
+
+def error_message(lines: list[str], code: int | None) -> str:
+    """What a failed backend run tells the user: its first `rpnn: error:` line with the
+    `fix:` line after it; failing that, the last line of a Python traceback, never the
+    traceback itself; else the tail of what it printed."""
+    errors = [i for i, line in enumerate(lines) if line.startswith("rpnn: error:")]
+    if errors:
+        first = errors[0]
+        message = lines[first][len("rpnn: error:"):].strip()
+        if first + 1 < len(lines) and lines[first + 1].strip().startswith("fix:"):
+            message += "\n  " + lines[first + 1].strip()
+        return message
+    how = f"was killed by signal {-code}" if code is not None and code < 0 else f"exited with status {code}"
+    if any(line.startswith("Traceback (most recent call last)") for line in lines):
+        last = next((line.strip() for line in reversed(lines) if line.strip()), "")
+        return f"the backend failed unexpectedly ({last}); run it in a terminal to see the details"
+    tail = "\n".join(lines[-8:]).strip()
+    return f"the backend {how}" + (f": {tail}" if tail else "")

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import bpy
 
-from .backend import BackendError, BackendProcess
+from .backend import BackendError, BackendProcess, error_message
 from .compositor import load_image, restore_compositor, show_in_compositor, show_in_image_editors
 from .export import ExportError, export_scene
 from .preferences import configured_backend
@@ -35,6 +35,8 @@ def _work_folder(scene: bpy.types.Scene) -> Path:
 
 
 def _check_writable(path: Path) -> None:
+    if path.is_dir():
+        raise BackendError(f"the output path '{path}' is a folder: give a file path such as {path / 'render.exr'}")
     if not path.parent.is_dir():
         raise BackendError(f"the output folder '{path.parent}' does not exist: create it or choose another file")
     probe = path.parent / f".rpnn-write-test-{time.monotonic_ns()}"
@@ -248,8 +250,7 @@ class RPNN_OT_compare(bpy.types.Operator):
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
         if proc.returncode != 0:
-            message = proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"
-            self.report({"ERROR"}, message.removeprefix("rpnn: error: "))
+            self.report({"ERROR"}, error_message(proc.stderr.splitlines(), proc.returncode))
             return {"CANCELLED"}
         metrics = json.loads(proc.stdout.strip().splitlines()[-1])
         settings.relmse, settings.flip, settings.mean_ratio = metrics["relmse"], metrics["flip"], metrics["mean_ratio"]

@@ -8,6 +8,7 @@ earlier output file untouched.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import sys
@@ -18,18 +19,50 @@ from .errors import RpnnError
 from .process import tune_for_rendering
 
 
+# Counts (samples, paths, bounces) stay below 2^31 so that products of two of them
+# index samples in the kernels' int64 without overflow; seeds are the kernels' int64.
+MAX_COUNT = 2**31 - 1
+SEED_RANGE = (-(2**63), 2**63 - 1)
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    if not 1 <= value <= MAX_COUNT:
+        raise argparse.ArgumentTypeError(f"must be from 1 to {MAX_COUNT}, got {value}")
     return value
 
 
 def _non_negative_int(text: str) -> int:
     value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    if not 0 <= value <= MAX_COUNT:
+        raise argparse.ArgumentTypeError(f"must be from 0 to {MAX_COUNT}, got {value}")
     return value
+
+
+def _seed(text: str) -> int:
+    value = int(text)
+    if not SEED_RANGE[0] <= value <= SEED_RANGE[1]:
+        raise argparse.ArgumentTypeError(f"must be a 64-bit signed integer (|seed| < 2^63), got {value}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _file_type(suffix: str):
+    """A path ending in `suffix` (case-insensitive): the format written is the one its name says."""
+    def parse(text: str) -> Path:
+        path = Path(text)
+        if path.suffix.lower() != suffix:
+            raise argparse.ArgumentTypeError(f"'{text}' must end in {suffix} (the file is written as "
+                                             f"{suffix[1:].upper()})")
+        return path
+    parse.__name__ = f"{suffix[1:]} path"
+    return parse
 
 
 def _bounces(text: str) -> int | str:
@@ -50,8 +83,8 @@ def _parser() -> argparse.ArgumentParser:
     render = sub.add_parser("render", help="render a scene file to an OpenEXR image",
                             description="Render a scene file (see docs/scene-format.md) to float32 RGBA OpenEXR.")
     render.add_argument("scene", type=Path, help="scene file (.json)")
-    render.add_argument("-o", "--output", type=Path, required=True, help="output .exr path")
-    render.add_argument("--preview", type=Path, help="also write an sRGB PNG preview here")
+    render.add_argument("-o", "--output", type=_file_type(".exr"), required=True, help="output .exr path")
+    render.add_argument("--preview", type=_file_type(".png"), help="also write an sRGB PNG preview here (.png)")
     render.add_argument("--method", choices=("path_trace", "rpnn"), help="override the scene's render.method")
     render.add_argument("--model", type=Path, help="RPNN model file for --method rpnn (default: the shipped model)")
     render.add_argument("--fallback-paths", type=_non_negative_int, default=4,
@@ -67,9 +100,12 @@ def _parser() -> argparse.ArgumentParser:
                              "smoothest at low sample counts; 1: the network queried one bounce later, less biased, "
                              "noisier; auto, the default: 1 from 128 samples per pixel on, else 0; see docs/rpnn.md)")
     render.add_argument("--samples", type=_positive_int, help="override samples per pixel")
-    render.add_argument("--seed", type=int, help="override the random seed")
+    render.add_argument("--seed", type=_seed, help="override the random seed (a 64-bit signed integer)")
     render.add_argument("--max-bounces", type=int, help="override the maximum number of scattering bounces")
     render.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
+    render.add_argument("--max-memory", type=_positive_float, metavar="GIB",
+                        help="memory limit in GiB (2^30 bytes) for the image and the volumes' dense grids, "
+                             "checked before they are allocated (default: the available memory, MemAvailable)")
     render.add_argument("--progress", choices=("bar", "lines", "none"), default="bar",
                         help="progress on stderr: a bar, JSON lines for other programs, or nothing")
 
@@ -77,7 +113,7 @@ def _parser() -> argparse.ArgumentParser:
                              description="relMSE (eps 0.01), mean HDR-FLIP and mean ratio of TEST against REFERENCE.")
     compare.add_argument("test", type=Path)
     compare.add_argument("reference", type=Path)
-    compare.add_argument("--diff", type=Path, help="write the signed difference image (EXR)")
+    compare.add_argument("--diff", type=_file_type(".exr"), help="write the signed difference image (.exr)")
     compare.add_argument("--json", action="store_true", help="print the metrics as JSON")
 
     datagen = sub.add_parser("datagen", help="generate RPNN training data (descriptor, L_i) on procedural clouds",
@@ -90,7 +126,7 @@ def _parser() -> argparse.ArgumentParser:
     datagen.add_argument("--points-per-shard", type=_positive_int, default=256)
     datagen.add_argument("--paths-per-point", type=_positive_int, default=512,
                          help="paths per L_i target (the cap with --relative-ci)")
-    datagen.add_argument("--relative-ci", type=float,
+    datagen.add_argument("--relative-ci", type=_positive_float,
                          help="target relative 95%% half-width per point, e.g. 0.02 (default: fixed path count)")
     datagen.add_argument("--resolution", type=_positive_int, default=64, help="training cloud grid size")
     datagen.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
@@ -105,12 +141,12 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--levels", type=_positive_int, default=10)
     train.add_argument("--width", type=_positive_int, default=200)
     train.add_argument("--batch", type=_positive_int, default=1000)
-    train.add_argument("--learning-rate", type=float, default=1e-3, help="Adam's rate at the start")
-    train.add_argument("--final-learning-rate", type=float, default=1e-5,
+    train.add_argument("--learning-rate", type=_positive_float, default=1e-3, help="Adam's rate at the start")
+    train.add_argument("--final-learning-rate", type=_positive_float, default=1e-5,
                        help="the rate at the last step (cosine decay; equal to --learning-rate for a constant rate)")
     train.add_argument("--epochs", type=_positive_int, default=20)
-    train.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the batch order")
-    train.add_argument("--minutes", type=float, help="stop after this much training time (resumable)")
+    train.add_argument("--seed", type=_seed, default=0, help="seed of the initial weights and the batch order")
+    train.add_argument("--minutes", type=_positive_float, help="stop after this much training time (resumable)")
     # The shipped networks are too small for torch's threads to pay: on the 2-core
     # development machine 2 epochs of k6-w64 took 0.2 min on 1 thread, 0.5 min on 2.
     train.add_argument("--threads", type=_positive_int, default=1,
@@ -145,7 +181,7 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--models", type=Path, nargs="*", help="model files (default: the shipped models)")
     rp.add_argument("--clouds", type=_positive_int, default=3)
     rp.add_argument("--resolution", type=_positive_int, default=128)
-    rp.add_argument("--cloud-size-mfp", type=float, default=100.0, help="cloud extent in mean free paths")
+    rp.add_argument("--cloud-size-mfp", type=_positive_float, default=100.0, help="cloud extent in mean free paths")
     rp.add_argument("--ladder", default="1,2,4,8", help="RPNN samples per pixel")
     rp.add_argument("--pt-ladder", default="16,64,256", help="path tracer samples per pixel")
     rp.add_argument("--reference-samples", type=_positive_int, default=2048)
@@ -197,6 +233,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
+    if hasattr(signal, "SIGXFSZ"):  # over the file size limit a write fails with EFBIG instead of killing us
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     if args.command in ("render", "bench"):
         tune_for_rendering()  # before the command imports torch
     try:

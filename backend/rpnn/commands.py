@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
+from pathlib import Path
 
+import numpy as np
+
+from .atomic import atomic_outputs, check_outputs, write_errors
+from .cli import MAX_COUNT
 from .errors import RpnnError
 from .progress import progress_reporter
 
@@ -16,8 +22,31 @@ def set_threads(threads: int | None) -> None:
         import numba
         import torch
 
-        numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+        threads = min(threads, numba.config.NUMBA_NUM_THREADS)
+        numba.set_num_threads(threads)
         torch.set_num_threads(threads)
+
+
+def _model_files(path: Path) -> dict[str, Path]:
+    return {"the model file": path, "the model description": path.with_suffix(".json")}
+
+
+def _check_finite(image: np.ndarray, cause: str) -> None:
+    """Refuse an image holding NaN or infinite pixels, naming their likely `cause`."""
+    finite = np.isfinite(image)
+    if not finite.all():
+        pixels = int(np.count_nonzero(~finite.all(axis=-1))) if image.ndim == 3 else int(np.count_nonzero(~finite))
+        raise RpnnError(f"the render has {pixels} pixel{'s' * (pixels != 1)} that are NaN or infinite; no output "
+                        f"written", cause)
+
+
+def _overflow_cause(scene_file, method: str) -> str:
+    suns = max((float(np.max(sun.irradiance)) for sun in scene_file.suns), default=0.0)
+    sky = float(np.max(scene_file.sky_radiance))
+    scene = (f"the scene's light is too bright for float32 pixels (at most 3.4e38): the largest sun irradiance is "
+             f"{suns:.3g}, the sky radiance {sky:.3g}; scale the lights down (and the exposure up)")
+    return scene + ("; or the model predicts non-finite radiance: retrain it or render with --method path_trace"
+                    if method == "rpnn" else "")
 
 
 def render_command(args: argparse.Namespace) -> None:
@@ -32,44 +61,54 @@ def render_command(args: argparse.Namespace) -> None:
     samples = args.samples or settings.samples
     seed = settings.seed if args.seed is None else args.seed
     max_bounces = settings.max_bounces if args.max_bounces is None else args.max_bounces
-    if max_bounces < 0:
-        raise RpnnError(f"--max-bounces is {max_bounces}", "use 0 (single scattering) or more")
-    for path in (args.output, args.preview):
-        if path is not None and not path.parent.is_dir():
-            raise RpnnError(f"output folder '{path.parent}' does not exist", "create it or choose another path")
+    if not 0 <= max_bounces <= MAX_COUNT:
+        raise RpnnError(f"--max-bounces is {max_bounces}", f"use 0 (single scattering) to {MAX_COUNT}")
+    outputs = {"-o": args.output, "--preview": args.preview}
+    inputs = {"the scene file": args.scene,
+              **{f"the VDB of volumes[{i}]": spec.vdb for i, spec in enumerate(scene_file.volumes)},
+              **(_model_files(args.model) if method == "rpnn" and args.model is not None else {})}
+    check_outputs(outputs, inputs)
     set_threads(args.threads)
     started = time.perf_counter()
-    scene = build_render_scene(scene_file)
-    if method == "rpnn":
-        from .neural.catalogue import load_for_scene
-        from .neural.plan import explicit_bounces_for
-        from .neural.renderer import fallback_warnings, render_rpnn
+    paths = [path for path in outputs.values() if path is not None]
+    with atomic_outputs(paths) as temps:
+        scene = build_render_scene(scene_file, max_memory_gib=args.max_memory)
+        if method == "rpnn":
+            from .neural.catalogue import load_for_scene
+            from .neural.plan import explicit_bounces_for
+            from .neural.renderer import fallback_warnings, render_rpnn
 
-        model, model_path, warnings = load_for_scene(args.model, scene_file, scene)
-        bounces = explicit_bounces_for(samples) if args.explicit_bounces == "auto" else args.explicit_bounces
-        print(f"rpnn: model {model_path.name} ({model.descriptor.levels} levels, "
-              f"width {model.network.config.width}), {bounces} explicit bounce{'s' * (bounces != 1)}"
-              f"{' (auto)' if args.explicit_bounces == 'auto' else ''}", file=sys.stderr, flush=True)
-        for warning in warnings:
-            print(f"rpnn: warning: {warning}", file=sys.stderr, flush=True)
-        with progress_reporter(args.progress, "RPNN", samples, "spp") as progress:
-            result = render_rpnn(scene, model, samples, seed, progress, fallback_paths=args.fallback_paths,
-                                 direct_samples=args.direct_samples, explicit_bounces=bounces)
-        if model.distribution is None:
-            print(f"rpnn: warning: {model_path.name} has no descriptor distribution, so no sample can fall back "
-                  "to path tracing; add one with `rpnn calibrate`", file=sys.stderr, flush=True)
-        elif args.fallback_paths > 0:
-            print(f"rpnn: fallback: {result.fallback_fraction:.2%} of the samples that hit the cloud were outside the "
-                  "model's training distribution and path-traced (EXR channel 'fallback')", file=sys.stderr, flush=True)
-            for warning in fallback_warnings(result):
+            model, model_path, warnings = load_for_scene(args.model, scene_file, scene)
+            check_outputs(outputs, _model_files(model_path))
+            bounces = explicit_bounces_for(samples) if args.explicit_bounces == "auto" else args.explicit_bounces
+            print(f"rpnn: model {model_path.name} ({model.descriptor.levels} levels, "
+                  f"width {model.network.config.width}), {bounces} explicit bounce{'s' * (bounces != 1)}"
+                  f"{' (auto)' if args.explicit_bounces == 'auto' else ''}", file=sys.stderr, flush=True)
+            for warning in warnings:
                 print(f"rpnn: warning: {warning}", file=sys.stderr, flush=True)
-    else:
-        with progress_reporter(args.progress, "path tracing", samples, "spp") as progress:
-            result = render_path_traced(scene, samples, seed, max_bounces, progress)
-    write_exr(args.output, result.rgba, None if result.fallback is None else {"fallback": result.fallback})
-    if args.preview is not None:
-        write_png(args.preview, to_srgb8(result.rgba[..., :3]))
-    print(json.dumps({"output": str(args.output), "method": method, "samples": samples, "render_seconds": round(result.seconds, 3),
+            with progress_reporter(args.progress, "RPNN", samples, "spp") as progress:
+                result = render_rpnn(scene, model, samples, seed, progress, fallback_paths=args.fallback_paths,
+                                     direct_samples=args.direct_samples, explicit_bounces=bounces)
+            if model.distribution is None:
+                print(f"rpnn: warning: {model_path.name} has no descriptor distribution, so no sample can fall "
+                      "back to path tracing; add one with `rpnn calibrate`", file=sys.stderr, flush=True)
+            elif args.fallback_paths > 0:
+                print(f"rpnn: fallback: {result.fallback_fraction:.2%} of the samples that hit the cloud were "
+                      "outside the model's training distribution and path-traced (EXR channel 'fallback')",
+                      file=sys.stderr, flush=True)
+                for warning in fallback_warnings(result):
+                    print(f"rpnn: warning: {warning}", file=sys.stderr, flush=True)
+        else:
+            with progress_reporter(args.progress, "path tracing", samples, "spp") as progress:
+                result = render_path_traced(scene, samples, seed, max_bounces, progress)
+        _check_finite(result.rgba, _overflow_cause(scene_file, method))
+        with write_errors(paths):
+            write_exr(temps[0], result.rgba, None if result.fallback is None else {"fallback": result.fallback},
+                      atomic=False)
+            if args.preview is not None:
+                write_png(temps[1], to_srgb8(result.rgba[..., :3]), atomic=False)
+    print(json.dumps({"output": str(args.output), "method": method, "samples": samples,
+                      "render_seconds": round(result.seconds, 3),
                       "total_seconds": round(time.perf_counter() - started, 3),
                       "paths_per_second": round(result.paths / max(result.seconds, 1e-9)),
                       **({"explicit_bounces": bounces} if method == "rpnn" else {}),
@@ -77,16 +116,33 @@ def render_command(args: argparse.Namespace) -> None:
                          else {})}))
 
 
+def _read_finite_exr(path: Path, role: str) -> np.ndarray:
+    from .image_io import read_exr
+
+    image = read_exr(path)
+    finite = np.isfinite(image)
+    if not finite.all():
+        pixels = int(np.count_nonzero(~finite.all(axis=-1)))
+        raise RpnnError(f"the {role} image '{path}' has {pixels} pixel{'s' * (pixels != 1)} that are NaN or "
+                        "infinite, so no error metric is defined", "compare finite renders")
+    return image
+
+
 def compare_command(args: argparse.Namespace) -> None:
     from .compare import compare_images, difference_image
-    from .image_io import read_exr, write_exr
+    from .image_io import write_exr
 
-    test = read_exr(args.test)
-    reference = read_exr(args.reference)
+    check_outputs({"--diff": args.diff}, {"the test image": args.test, "the reference image": args.reference})
+    test = _read_finite_exr(args.test, "test")
+    reference = _read_finite_exr(args.reference, "reference")
     if test.shape != reference.shape:
         raise RpnnError(f"'{args.test}' is {test.shape[1]}x{test.shape[0]} but '{args.reference}' is "
                         f"{reference.shape[1]}x{reference.shape[0]}", "compare renders of the same resolution")
     metrics = compare_images(test, reference)
+    undefined = [name for name, value in metrics.as_dict().items() if not math.isfinite(value)]
+    if undefined:
+        raise RpnnError(f"{', '.join(undefined)} of '{args.test}' against '{args.reference}' is undefined "
+                        "(the reference is black: its mean is 0)", "compare against a reference with light in it")
     if args.diff is not None:
         write_exr(args.diff, difference_image(test, reference))
     if args.json:

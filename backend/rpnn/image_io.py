@@ -1,6 +1,6 @@
 """Images: OpenEXR float32 RGBA (what Blender loads), PNG previews; atomic writes.
 
-Every write goes through rpnn.atomic.atomic_path.
+Every write goes through rpnn.atomic (atomic_path, or a caller's atomic_outputs).
 """
 
 from __future__ import annotations
@@ -13,15 +13,17 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 
-from .atomic import atomic_path
+from .atomic import atomic_path, check_input_file
 from .errors import RpnnError
 
 
-def write_exr(path: Path, rgba: np.ndarray, extra: dict[str, np.ndarray] | None = None) -> None:
+def write_exr(path: Path, rgba: np.ndarray, extra: dict[str, np.ndarray] | None = None, *,
+              atomic: bool = True) -> None:
     """Write an (H, W, 4) image as float32 R, G, B, A channels, plus `extra` (H, W)
     channels by name. Extra names carry no layer prefix ('fallback', not
     'rpnn.fallback'): Blender reads any layered EXR as a multilayer image, which the
-    compositor and Image Editor treat differently; unprefixed extras it ignores."""
+    compositor and Image Editor treat differently; unprefixed extras it ignores.
+    atomic=False writes `path` directly: a temporary path from atomic_outputs."""
     rgba = np.asarray(rgba, dtype=np.float32)
     if rgba.ndim != 3 or rgba.shape[2] != 4:
         raise ValueError(f"expected an (H, W, 4) image, got {rgba.shape}")
@@ -31,17 +33,18 @@ def write_exr(path: Path, rgba: np.ndarray, extra: dict[str, np.ndarray] | None 
             raise ValueError(f"extra channel '{name}' must be a new unprefixed name of shape {rgba.shape[:2]}")
         channels[name] = np.ascontiguousarray(plane, dtype=np.float32)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    with atomic_path(path) as tmp:
+    if not atomic:
         with OpenEXR.File(header, channels) as exr:
-            exr.write(os.fspath(tmp))
+            exr.write(os.fspath(path))
+        return
+    with atomic_path(path) as tmp:
+        write_exr(tmp, rgba, extra, atomic=False)
 
 
 def _read_channels(path: Path) -> dict[str, np.ndarray]:
     """Every channel of an EXR as (H, W) float32 arrays, with clear errors for a
     missing or unreadable file."""
-    path = Path(path)
-    if not path.is_file():
-        raise RpnnError(f"image '{path}' does not exist", "check the path")
+    path = check_input_file(path, "image")
     try:
         with OpenEXR.File(os.fspath(path), separate_channels=True) as exr:
             return {name: np.asarray(channel.pixels, dtype=np.float32) for name, channel in exr.channels().items()}
@@ -88,8 +91,9 @@ def to_srgb8(rgb: np.ndarray) -> np.ndarray:
     return np.round(srgb * 255.0).astype(np.uint8)
 
 
-def write_png(path: Path, rgb8: np.ndarray) -> None:
-    """Write an (H, W, 3) uint8 image as PNG (no dependency beyond zlib)."""
+def write_png(path: Path, rgb8: np.ndarray, *, atomic: bool = True) -> None:
+    """Write an (H, W, 3) uint8 image as PNG (no dependency beyond zlib); atomic=False
+    as in write_exr."""
     rgb8 = np.ascontiguousarray(rgb8, dtype=np.uint8)
     height, width, _ = rgb8.shape
     raw = b"".join(b"\x00" + rgb8[y].tobytes() for y in range(height))
@@ -99,5 +103,8 @@ def write_png(path: Path, rgb8: np.ndarray) -> None:
 
     png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0))
            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+    if not atomic:
+        Path(path).write_bytes(png)
+        return
     with atomic_path(path) as tmp:
         tmp.write_bytes(png)

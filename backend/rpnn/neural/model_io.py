@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, check_input_file
 from .descriptor import DescriptorConfig
 from ..errors import RpnnError
 from .network import NetworkConfig, RadiancePredictor
@@ -71,31 +71,119 @@ def save_model(path: Path, model: ModelFile) -> None:
             json_tmp.write_text(json.dumps(description, indent=2) + "\n")
 
 
-def load_model(path: Path, device: str | torch.device = "cpu") -> ModelFile:
-    path = Path(path)
-    json_path = path.with_suffix(".json")
-    for p in (path, json_path):
-        if not p.is_file():
-            raise RpnnError(f"model file '{p}' does not exist", "give the .safetensors path of a trained model "
-                                                                 "(its .json must sit beside it)")
+# Bounds of a model description's network sizes: wide enough for any trained model,
+# small enough that a hostile description cannot make the network allocate gigabytes.
+MAX_LEVELS = 32
+MAX_WIDTH = 4096
+REEXPORT = "re-export the model (rpnn train writes the .safetensors and its .json together)"
+
+
+def _refuse_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _read_description(json_path: Path) -> dict:
+    check_input_file(json_path, "model description", "give the .safetensors path of a trained model "
+                                                      "(its .json must sit beside it)")
     try:
-        description = json.loads(json_path.read_text())
+        text = json_path.read_bytes().decode("utf-8")
+        description = json.loads(text, parse_constant=_refuse_constant)
+    except OSError as exc:
+        raise RpnnError(f"cannot read model description '{json_path}' ({exc.strerror})", "check the file") from exc
+    except UnicodeDecodeError as exc:
+        raise RpnnError(f"model description '{json_path}' is not UTF-8 text (byte {exc.start})", REEXPORT) from exc
     except json.JSONDecodeError as exc:
-        raise RpnnError(f"model description '{json_path}' is not valid JSON ({exc.msg})", "re-export the model") from exc
-    if description.get("format") != MODEL_FORMAT or description.get("version") != MODEL_VERSION:
+        raise RpnnError(f"model description '{json_path}' is not valid JSON ({exc.msg})", REEXPORT) from exc
+    except ValueError as exc:  # NaN / Infinity
+        raise RpnnError(f"model description '{json_path}': {exc}", REEXPORT) from exc
+    except RecursionError as exc:
+        raise RpnnError(f"model description '{json_path}' is nested too deeply", REEXPORT) from exc
+    if not isinstance(description, dict):
+        raise RpnnError(f"model description '{json_path}' is not a JSON object", REEXPORT)
+    return description
+
+
+def _integer(section: dict, key: str, low: int, high: int, where: str, json_path: Path) -> int:
+    value = section.get(key)
+    if not isinstance(value, int) or isinstance(value, bool) or not low <= value <= high:
+        raise RpnnError(f"model description '{json_path}': '{where}.{key}' is {value!r}, not a whole number in "
+                        f"[{low}, {high}]", REEXPORT)
+    return value
+
+
+def _number(value, low: float, high: float, name: str, json_path: Path) -> float:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not low <= value <= high:
+        raise RpnnError(f"model description '{json_path}': '{name}' is {value!r}, not a number in [{low}, {high}]",
+                        REEXPORT)
+    return float(value)
+
+
+def _interval(value, low: float, high: float, name: str, json_path: Path) -> None:
+    if not isinstance(value, list) or len(value) != 2:
+        raise RpnnError(f"model description '{json_path}': '{name}' is {value!r}, not a [low, high] pair", REEXPORT)
+    lo, hi = (_number(v, low, high, name, json_path) for v in value)
+    if lo > hi:
+        raise RpnnError(f"model description '{json_path}': '{name}' is {value!r}, low above high", REEXPORT)
+
+
+def _section(description: dict, key: str, json_path: Path, default: dict | None = None) -> dict:
+    value = description.get(key, default)
+    if not isinstance(value, dict):
+        raise RpnnError(f"model description '{json_path}': '{key}' is {value!r}, not an object", REEXPORT)
+    return value
+
+
+def _check_description(description: dict, json_path: Path) -> tuple[NetworkConfig, DescriptorConfig]:
+    """Every field the renderer reads, by type, finiteness and range."""
+    if description.get("format") != MODEL_FORMAT or type(description.get("version")) is not int \
+            or description.get("version") != MODEL_VERSION:
         raise RpnnError(f"'{json_path}' is not an {MODEL_FORMAT} version {MODEL_VERSION} description",
                         "use a model trained by this backend version")
-    if _sha256(path) != description.get("weights_sha256"):
-        raise RpnnError(f"model weights '{path}' do not match their description '{json_path}' (modified, "
-                        "truncated or from another model)", "use the .safetensors and .json written together")
-    try:
-        network_config = NetworkConfig(**description["network"])
-        descriptor_config = DescriptorConfig(**description["descriptor"])
-    except (KeyError, TypeError) as exc:
-        raise RpnnError(f"'{json_path}': bad network or descriptor configuration ({exc})", "re-export the model") from exc
+    network, descriptor = _section(description, "network", json_path), _section(description, "descriptor", json_path)
+    for section, name, keys in ((network, "network", {"levels", "width"}),
+                                (descriptor, "descriptor", {"levels", "base_spacing_mfp"})):
+        if set(section) != keys:
+            raise RpnnError(f"model description '{json_path}': '{name}' has the keys {sorted(section)}, expected "
+                            f"{sorted(keys)}", REEXPORT)
+    network_config = NetworkConfig(_integer(network, "levels", 1, MAX_LEVELS, "network", json_path),
+                                   _integer(network, "width", 1, MAX_WIDTH, "network", json_path))
+    descriptor_config = DescriptorConfig(_integer(descriptor, "levels", 1, MAX_LEVELS, "descriptor", json_path),
+                                         _number(descriptor.get("base_spacing_mfp"), 1e-6, 1e6,
+                                                 "descriptor.base_spacing_mfp", json_path))
     if network_config.levels != descriptor_config.levels:
         raise RpnnError(f"'{json_path}': the network has {network_config.levels} levels but the descriptor "
-                        f"{descriptor_config.levels}", "re-export the model")
+                        f"{descriptor_config.levels}", REEXPORT)
+    domain = _section(description, "domain", json_path, {})
+    if "albedo" in domain:
+        _interval(domain["albedo"], 0.0, 1.0, "domain.albedo", json_path)
+    if "cloud_size_mfp" in domain:
+        _interval(domain["cloud_size_mfp"], 0.0, 1e300, "domain.cloud_size_mfp", json_path)
+    if "max_bounces" in domain:
+        _integer(domain, "max_bounces", 0, 2**31 - 1, "domain", json_path)
+    if "phase" in domain:
+        phase = _section(domain, "phase", json_path)
+        if phase.get("type", "henyey_greenstein") not in ("henyey_greenstein", "mie"):
+            raise RpnnError(f"model description '{json_path}': 'domain.phase.type' is {phase.get('type')!r}",
+                            REEXPORT)
+        _number(phase.get("g", 0.0), -1.0, 1.0, "domain.phase.g", json_path)
+        _number(phase.get("tolerance", 0.0), 0.0, 2.0, "domain.phase.tolerance", json_path)
+    _section(description, "info", json_path, {})
+    if not isinstance(description.get("weights_sha256"), str):
+        raise RpnnError(f"model description '{json_path}': 'weights_sha256' is missing", REEXPORT)
+    return network_config, descriptor_config
+
+
+def load_model(path: Path, device: str | torch.device = "cpu") -> ModelFile:
+    """Load a model pair, refusing a description with a wrong, non-finite or
+    out-of-range field and weights that are not finite."""
+    path = check_input_file(Path(path), "model file", "give the .safetensors path of a trained model "
+                                                      "(its .json must sit beside it)")
+    json_path = path.with_suffix(".json")
+    description = _read_description(json_path)
+    network_config, descriptor_config = _check_description(description, json_path)
+    if _sha256(path) != description["weights_sha256"]:
+        raise RpnnError(f"model weights '{path}' do not match their description '{json_path}' (modified, "
+                        "truncated or from another model)", "use the .safetensors and .json written together")
     network = RadiancePredictor(network_config)
     try:
         state = load_file(str(path), device="cpu")
@@ -105,8 +193,13 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> ModelFile:
     except Exception as exc:  # safetensors header errors, missing or mis-shaped tensors
         raise RpnnError(f"model weights '{path}' do not fit the network in '{json_path}' ({exc})",
                         "use the .safetensors and .json written together") from exc
+    bad = [name for name, tensor in state.items()
+           if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all())]
+    if bad:
+        raise RpnnError(f"model weights '{path}' hold NaN or infinite values (in {', '.join(bad[:3])}"
+                        f"{', ...' if len(bad) > 3 else ''})", "retrain the model: its training diverged")
     network.to(device).eval()
     if distribution is not None:
         distribution = distribution.to(device)
-    return ModelFile(network, descriptor_config, description.get("domain", {}), description.get("info", {}),
-                     distribution)
+    return ModelFile(network, descriptor_config, domain=description.get("domain", {}),
+                     info=description.get("info", {}), distribution=distribution)

@@ -4,7 +4,8 @@ This is where Cycles' density semantics live: extinction per world unit at grid
 value 1 is the Principled Volume `Density` times, in object space (Blender's
 default `volume.render.space`), Cycles' object factor 1 / |M (1,1,1)/sqrt(3)| of the
 object's 3x3 matrix M (scene/object.cpp, `object_volume_density`): a uniformly
-scaled object keeps its optical depth.
+scaled object keeps its optical depth. The image and every grid's dense copy are
+checked against a memory limit before they are allocated.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ from ..camera import Camera
 from ..lights import pack_suns
 from ..phase import henyey_greenstein, mie_fit
 from ..volume.grid import Medium
-from ..volume.vdb import read_float_grid
+from ..errors import RpnnError
+from ..volume.vdb import BYTES_PER_VOXEL, format_bytes, read_float_grid
 from .format import PhaseSpec, SceneFile, VolumeSpec
 
 
@@ -37,8 +39,48 @@ def phase_parameters(phase: PhaseSpec) -> np.ndarray:
     return mie_fit(phase.diameter_um) if phase.type == "mie" else henyey_greenstein(phase.g)
 
 
-def load_medium(spec: VolumeSpec, index: int, device: str | torch.device = "cpu") -> Medium:
-    grid = read_float_grid(spec.vdb, spec.grid, field=f"volumes[{index}].vdb")
+# Peak bytes per pixel of a render and its preview: the float64 RGBA accumulator, the
+# float32 image, the preview's float64 temporaries and the renderers' per-pixel
+# arrays, with a margin.
+BYTES_PER_PIXEL = 256
+MEMORY_FIX = "lower the resolution, crop the volume to where it has density, or raise the limit with --max-memory GIB"
+
+
+def available_memory() -> int | None:
+    """MemAvailable of /proc/meminfo in bytes (None where there is no such file)."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def memory_limit(max_memory_gib: float | None = None) -> int | None:
+    """The byte budget of one render: `max_memory_gib` GiB if given, else the memory
+    available now (None: unknown, no limit)."""
+    return int(max_memory_gib * 2**30) if max_memory_gib is not None else available_memory()
+
+
+def check_image_memory(camera: Camera | None, limit: int | None) -> int:
+    """The bytes a render of `camera`'s image needs; refused over `limit`."""
+    if camera is None:
+        return 0
+    needed = camera.width * camera.height * BYTES_PER_PIXEL
+    if limit is not None and needed > limit:
+        raise RpnnError(f"camera.resolution: a {camera.width}x{camera.height} image needs about "
+                        f"{format_bytes(needed)} while rendering, over the memory limit of {format_bytes(limit)}",
+                        MEMORY_FIX)
+    return needed
+
+
+def load_medium(spec: VolumeSpec, index: int, device: str | torch.device = "cpu",
+                max_bytes: int | None = None) -> Medium:
+    """The medium of volume `index`; its grid's dense copy may take at most `max_bytes`."""
+    grid = read_float_grid(spec.vdb, spec.grid, field=f"volumes[{index}].vdb", max_bytes=max_bytes,
+                           budget_fix=MEMORY_FIX)
     return Medium(
         name=spec.name,
         values=torch.from_numpy(grid.values).to(device),
@@ -70,6 +112,15 @@ class RenderScene:
         return values, majorants, rows, self.suns, np.asarray(self.sky, dtype=np.float64)
 
 
-def build_render_scene(scene: SceneFile, device: str | torch.device = "cpu") -> RenderScene:
-    media = [load_medium(spec, i, device) for i, spec in enumerate(scene.volumes)]
+def build_render_scene(scene: SceneFile, device: str | torch.device = "cpu",
+                       max_memory_gib: float | None = None) -> RenderScene:
+    """Load every volume of `scene`; the image and the grids together must fit in
+    memory_limit(max_memory_gib)."""
+    limit = memory_limit(max_memory_gib)
+    remaining = None if limit is None else limit - check_image_memory(scene.camera, limit)
+    media = []
+    for i, spec in enumerate(scene.volumes):
+        media.append(load_medium(spec, i, device, remaining))
+        if remaining is not None:
+            remaining -= media[-1].values.numel() * BYTES_PER_VOXEL
     return RenderScene(media, pack_suns(scene.suns), scene.sky_radiance, scene.camera)

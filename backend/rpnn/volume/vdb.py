@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import math
 import os
 import sys
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ from types import ModuleType
 
 import numpy as np
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, check_input_file
 from ..errors import RpnnError
 
 _openvdb: ModuleType | None = None
@@ -71,25 +72,35 @@ def grid_names(path: Path) -> list[str]:
     return [grid.name for grid in vdb.readAllGridMetadata(os.fspath(path))]
 
 
-def read_float_grid(path: Path, grid_name: str, field: str = "vdb") -> VdbGrid:
+# Bytes per voxel of a loaded grid: the float32 block plus as much again for the
+# temporaries of its checks and majorant grid (rpnn.volume.grid.Medium).
+BYTES_PER_VOXEL = 8
+_REEXPORT = "re-export the volume as .vdb (OpenVDB) from Blender or Houdini"
+
+
+def read_float_grid(path: Path, grid_name: str, field: str = "vdb", max_bytes: int | None = None,
+                    budget_fix: str = "") -> VdbGrid:
     """Read the active bounding box of float grid `grid_name` from `path`.
 
-    `field` names the scene-file field the path came from, for error messages.
+    `field` names the scene-file field the path came from, for error messages. A box
+    whose dense copy needs more than `max_bytes` is refused before it is allocated,
+    the error naming `budget_fix`.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise RpnnError(f"{field}: VDB file '{path}' does not exist",
-                        "check the path; relative paths are resolved against the scene file's folder")
+    path = check_input_file(path, f"{field}: VDB file",
+                            "check the path; relative paths are resolved against the scene file's folder")
     vdb = openvdb_module()
     try:
         names = grid_names(path)
     except Exception as exc:  # OpenVDB raises plain RuntimeError/IOError on bad files
-        raise RpnnError(f"{field}: '{path}' is not a readable OpenVDB file ({exc})",
-                        "re-export the volume as .vdb (OpenVDB) from Blender or Houdini") from exc
+        raise RpnnError(f"{field}: '{path}' is not a readable OpenVDB file ({exc})", _REEXPORT) from exc
     if grid_name not in names:
         raise RpnnError(f"{field}: '{path}' has no grid named '{grid_name}' (it has: {', '.join(names) or 'none'})",
                         "set the volume's 'grid' field to one of the grids listed")
-    grid = vdb.read(os.fspath(path), grid_name)
+    try:
+        grid = vdb.read(os.fspath(path), grid_name)
+    except Exception as exc:  # a truncated or corrupted file fails here, past its readable header
+        raise RpnnError(f"{field}: grid '{grid_name}' in '{path}' cannot be read, the file is truncated or "
+                        f"corrupted ({exc})", _REEXPORT) from exc
     if not isinstance(grid, vdb.FloatGrid):
         raise RpnnError(f"{field}: grid '{grid_name}' in '{path}' is a {type(grid).__name__}, not a float grid",
                         "use a scalar float density grid (FloatGrid)")
@@ -98,9 +109,28 @@ def read_float_grid(path: Path, grid_name: str, field: str = "vdb") -> VdbGrid:
                         "export a volume that contains density, or remove it from the scene")
     lo, hi = (np.array(c, dtype=np.int64) for c in grid.evalActiveVoxelBoundingBox())
     shape = tuple(int(s) for s in hi - lo + 1)
+    needed = math.prod(shape) * BYTES_PER_VOXEL
+    if max_bytes is not None and needed > max_bytes:
+        raise RpnnError(f"{field}: the active voxels of grid '{grid_name}' in '{path}' span a "
+                        f"{shape[0]}x{shape[1]}x{shape[2]} box, whose dense copy needs {format_bytes(needed)}; "
+                        f"the memory limit leaves {format_bytes(max_bytes)}",
+                        budget_fix or "crop the volume to where it has density")
     values = np.zeros(shape, dtype=np.float32)
-    grid.copyToArray(values, ijk=tuple(int(c) for c in lo))
-    return VdbGrid(grid_name, values, lo, _affine_matrix(grid.transform, path, grid_name))
+    try:
+        grid.copyToArray(values, ijk=tuple(int(c) for c in lo))
+        transform = grid.transform
+    except Exception as exc:
+        raise RpnnError(f"{field}: grid '{grid_name}' in '{path}' cannot be read ({exc})", _REEXPORT) from exc
+    return VdbGrid(grid_name, values, lo, _affine_matrix(transform, path, grid_name))
+
+
+def format_bytes(count: float) -> str:
+    """A byte count in binary units, e.g. '3.5 PiB'."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if count < 1024:
+            return f"{count:.3g} {unit}"
+        count /= 1024
+    return f"{count:.3g} PiB"
 
 
 def _affine_matrix(transform, path: Path, grid_name: str) -> np.ndarray:
