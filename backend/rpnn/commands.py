@@ -141,8 +141,8 @@ def compare_command(args: argparse.Namespace) -> None:
     metrics = compare_images(test, reference)
     undefined = [name for name, value in metrics.as_dict().items() if not math.isfinite(value)]
     if undefined:
-        raise RpnnError(f"{', '.join(undefined)} of '{args.test}' against '{args.reference}' is undefined "
-                        "(the reference is black: its mean is 0)", "compare against a reference with light in it")
+        raise RpnnError(f"{', '.join(undefined)} of '{args.test}' against '{args.reference}' came out NaN or "
+                        "infinite", "compare renders of moderate values (scale both images down)")
     if args.diff is not None:
         write_exr(args.diff, difference_image(test, reference))
     if args.json:

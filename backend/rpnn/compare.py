@@ -6,7 +6,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from .errors import RpnnError
+
 RELMSE_EPSILON = 0.01
+# flip_evaluator ends the whole process (exit 255, "Start exposure must be smaller than
+# stop exposure") when the reference's brightest luminance is below its median floor of
+# 2^-23: measured, its exposure range then starts above where it stops.
+FLIP_MIN_LUMINANCE = 2.0**-23 * 1.01
 
 
 @dataclass
@@ -33,6 +39,15 @@ def _linear_rgb(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.maximum(image[..., :3], 0.0), dtype=np.float32)
 
 
+def check_flip_reference(linear_rgb: np.ndarray) -> None:
+    """Refuse a reference too dark for HDR-FLIP's exposure rule before FLIP sees it."""
+    brightest = float(np.max(linear_rgb.reshape(-1, 3) @ np.array([0.2126, 0.7152, 0.0722]), initial=0.0))
+    if not brightest >= FLIP_MIN_LUMINANCE:
+        raise RpnnError(f"the reference is black or nearly (brightest luminance {brightest:.3g}, HDR-FLIP needs "
+                        f"{FLIP_MIN_LUMINANCE:.3g} or more), so HDR-FLIP is undefined",
+                        "compare against a reference with light in it")
+
+
 def flip_exposures(reference: np.ndarray, pixels: np.ndarray) -> dict:
     """HDR-FLIP's exposure range by its own rule (start from the largest luminance, stop
     from the median) taken over the reference's `pixels` (H, W bool) only. By default the
@@ -42,6 +57,7 @@ def flip_exposures(reference: np.ndarray, pixels: np.ndarray) -> dict:
     import flip_evaluator  # imported here: its OpenMP runtime is only needed for comparisons
 
     inside = _linear_rgb(reference)[pixels][None]
+    check_flip_reference(inside)
     _, _, parameters = flip_evaluator.evaluate(inside, inside, "HDR", applyMagma=False)
     return {"startExposure": parameters["startExposure"], "stopExposure": parameters["stopExposure"]}
 
@@ -52,6 +68,8 @@ def hdr_flip_map(test: np.ndarray, reference: np.ndarray, exposures: dict | None
     import flip_evaluator
 
     r = _linear_rgb(reference)
+    if not exposures:
+        check_flip_reference(r)
     error_map, _, _ = flip_evaluator.evaluate(r, _linear_rgb(test), "HDR", applyMagma=False,
                                               parameters=dict(exposures or {}))
     return np.asarray(error_map).reshape(r.shape[:2])
