@@ -235,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     if hasattr(signal, "SIGXFSZ"):  # over the file size limit a write fails with EFBIG instead of killing us
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    if hasattr(sys.stderr, "reconfigure"):  # a message quoting undecodable input still prints
+        sys.stderr.reconfigure(errors="backslashreplace")
     if args.command in ("render", "bench"):
         tune_for_rendering()  # before the command imports torch
     try:

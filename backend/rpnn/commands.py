@@ -8,13 +8,17 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .atomic import atomic_outputs, check_outputs, write_errors
-from .cli import MAX_COUNT
+from .cli import MAX_COUNT, SEED_RANGE
 from .errors import RpnnError
 from .progress import progress_reporter
+
+if TYPE_CHECKING:
+    from .scene.format import SceneFile
 
 
 def set_threads(threads: int | None) -> None:
@@ -35,12 +39,12 @@ def _check_finite(image: np.ndarray, cause: str) -> None:
     """Refuse an image holding NaN or infinite pixels, naming their likely `cause`."""
     finite = np.isfinite(image)
     if not finite.all():
-        pixels = int(np.count_nonzero(~finite.all(axis=-1))) if image.ndim == 3 else int(np.count_nonzero(~finite))
+        pixels = int(np.count_nonzero(~finite.all(axis=-1)))
         raise RpnnError(f"the render has {pixels} pixel{'s' * (pixels != 1)} that are NaN or infinite; no output "
                         f"written", cause)
 
 
-def _overflow_cause(scene_file, method: str) -> str:
+def _overflow_cause(scene_file: SceneFile, method: str) -> str:
     suns = max((float(np.max(sun.irradiance)) for sun in scene_file.suns), default=0.0)
     sky = float(np.max(scene_file.sky_radiance))
     scene = (f"the scene's light is too bright for float32 pixels (at most 3.4e38): the largest sun irradiance is "
@@ -62,7 +66,14 @@ def render_command(args: argparse.Namespace) -> None:
     seed = settings.seed if args.seed is None else args.seed
     max_bounces = settings.max_bounces if args.max_bounces is None else args.max_bounces
     if not 0 <= max_bounces <= MAX_COUNT:
-        raise RpnnError(f"--max-bounces is {max_bounces}", f"use 0 (single scattering) to {MAX_COUNT}")
+        raise RpnnError(f"the maximum bounce count is {max_bounces}",
+                        f"use 0 (single scattering) to {MAX_COUNT} (render.max_bounces or --max-bounces)")
+    # the scene file's values too: the kernels take int64 and sample indices times --direct-samples
+    if not 1 <= samples <= MAX_COUNT:
+        raise RpnnError(f"samples per pixel is {samples}", f"use 1 to {MAX_COUNT} (render.samples or --samples)")
+    if not SEED_RANGE[0] <= seed <= SEED_RANGE[1]:
+        raise RpnnError(f"the seed is {seed}, outside the kernels' 64-bit range",
+                        "use a seed with |seed| < 2^63 (render.seed or --seed)")
     outputs = {"-o": args.output, "--preview": args.preview}
     inputs = {"the scene file": args.scene,
               **{f"the VDB of volumes[{i}]": spec.vdb for i, spec in enumerate(scene_file.volumes)},

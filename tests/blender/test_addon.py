@@ -267,6 +267,7 @@ def test_rpnn_method_outside_the_model_domain_fails_with_the_backends_message(tm
     ("no_volume", "no visible volume"),
     ("missing_grid", "has no grid named 'heat'"),
     ("unwritable", "does not exist"),
+    ("output_is_folder", "is a folder"),
     ("backend_missing", "was not found"),
 ])
 def test_bad_scenes_give_clear_errors(tmp_path, case, expected):
@@ -284,10 +285,13 @@ def test_bad_scenes_give_clear_errors(tmp_path, case, expected):
             node.inputs["Density Attribute"].default_value = "heat"
         elif case == "unwritable":
             target = {str(tmp_path / 'missing' / 'out.exr')!r}
+        elif case == "output_is_folder":
+            target = {str(tmp_path)!r}
         status, message = attempt(method="PATH_TRACE", samples=1, filepath=target)
         report(status=status, message=message, blender_alive=bpy.context.scene is not None)
     """, tmp_path, env=env)
     assert result["status"] == ["ERROR"] and expected in result["message"], result
+    assert "Traceback" not in result["message"]
     assert result["blender_alive"]
 
 
