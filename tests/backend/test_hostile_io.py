@@ -355,3 +355,29 @@ def test_compare_input_that_is_not_an_exr(tmp_path, capsys, kind, words):
     else:
         test.write_bytes(b"\x76\x2f\x31\x01" + bytes(100))
     _fails(capsys, _within(60, lambda: main(["compare", str(test), str(tmp_path / "r.exr")])), words)
+
+
+@pytest.mark.parametrize("entry", [1e308, -1e308, 1e13])
+def test_an_ill_conditioned_grid_transform_is_refused(tmp_path, capsys, entry):
+    vdb = write_grid(tmp_path, np.ones((4, 4, 4), np.float32))
+    matrix = box_matrix(1.0, 4)
+    matrix[0][1] = entry  # extreme shear: rendering through its inverse never ended
+    scene = write_scene(tmp_path, scene_dict(str(vdb), matrix, samples=1))
+    _fails(capsys, _within(60, lambda: _render(scene, tmp_path / "out.exr")), "volumes[0].index_to_world",
+           "too skewed")
+
+
+def test_a_message_quoting_undecodable_text_still_prints(tmp_path, scene, capfd):
+    data = json.loads(scene.read_text())
+    data["volumes"][0]["grid"] = "\udcff"
+    scene.write_text(json.dumps(data))
+    status = main(["render", str(scene), "-o", str(tmp_path / "out.exr"), "--progress", "none"])
+    err = capfd.readouterr().err
+    assert status == 2 and "no grid named '\\udcff'" in err and "Traceback" not in err, err
+
+
+def test_an_absurd_resolution_is_refused_by_the_budget(tmp_path, capsys):
+    vdb = write_grid(tmp_path, np.ones((4, 4, 4), np.float32))
+    data = scene_dict(str(vdb), box_matrix(1.0, 4), samples=1)
+    data["camera"]["resolution"] = [10**400, 4]
+    _fails(capsys, _render(write_scene(tmp_path, data), tmp_path / "out.exr"), "about 10^", "--max-memory")

@@ -43,6 +43,9 @@ def phase_parameters(phase: PhaseSpec) -> np.ndarray:
 # float32 image, the preview's float64 temporaries and the renderers' per-pixel
 # arrays, with a margin.
 BYTES_PER_PIXEL = 256
+# Largest condition number of a grid's index-to-world matrix: scale ratios up to 10^12,
+# far beyond any exported volume, with float64 steps still accurate.
+MAX_CONDITION = 1e12
 MEMORY_FIX = "lower the resolution, crop the volume to where it has density, or raise the limit with --max-memory GIB"
 
 
@@ -76,9 +79,23 @@ def check_image_memory(camera: Camera | None, limit: int | None) -> int:
     return needed
 
 
+def check_transform(index_to_world: np.ndarray, index: int) -> None:
+    """Refuse an index-to-world matrix too ill-conditioned to invert: the tracer steps
+    through the grid in its inverse, which extreme shear or scale ratios turn into
+    overflowing or NaN steps (a render that never ends)."""
+    linear = np.asarray(index_to_world, dtype=np.float64)[:3, :3]
+    with np.errstate(all="ignore"):
+        condition = float(np.linalg.cond(linear)) if np.isfinite(linear).all() else math.inf
+    if not condition <= MAX_CONDITION:
+        raise RpnnError(f"volumes[{index}].index_to_world is too skewed to invert (condition number {condition:.3g}, "
+                        f"at most {MAX_CONDITION:.0e})", "give the grid a transform without extreme shear or scale "
+                                                         "ratios (re-export the volume)")
+
+
 def load_medium(spec: VolumeSpec, index: int, device: str | torch.device = "cpu",
                 max_bytes: int | None = None) -> Medium:
     """The medium of volume `index`; its grid's dense copy may take at most `max_bytes`."""
+    check_transform(spec.index_to_world, index)
     grid = read_float_grid(spec.vdb, spec.grid, field=f"volumes[{index}].vdb", max_bytes=max_bytes,
                            budget_fix=MEMORY_FIX)
     return Medium(

@@ -126,6 +126,8 @@ def read_float_grid(path: Path, grid_name: str, field: str = "vdb", max_bytes: i
 
 def format_bytes(count: float) -> str:
     """A byte count in binary units, e.g. '3.5 PiB'."""
+    if count >= 2**100:  # beyond float division of the integer counts of absurd sizes
+        return f"about 10^{len(str(int(count))) - 1} B"
     for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
         if count < 1024:
             return f"{count:.3g} {unit}"
