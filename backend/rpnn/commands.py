@@ -83,7 +83,7 @@ def render_command(args: argparse.Namespace) -> None:
     started = time.perf_counter()
     paths = [path for path in outputs.values() if path is not None]
     with atomic_outputs(paths) as temps:
-        scene = build_render_scene(scene_file, max_memory_gib=args.max_memory)
+        scene = build_render_scene(scene_file, max_memory_gib=args.max_memory, method=method)
         if method == "rpnn":
             from .neural.catalogue import load_for_scene
             from .neural.plan import explicit_bounces_for

@@ -381,3 +381,11 @@ def test_an_absurd_resolution_is_refused_by_the_budget(tmp_path, capsys):
     data = scene_dict(str(vdb), box_matrix(1.0, 4), samples=1)
     data["camera"]["resolution"] = [10**400, 4]
     _fails(capsys, _render(write_scene(tmp_path, data), tmp_path / "out.exr"), "about 10^", "--max-memory")
+
+
+def test_the_rpnn_renderer_budgets_more_per_pixel(tmp_path, scene, capsys):
+    # 16x16 pixels: 64 KiB path-traced, 384 KiB with the RPNN's per-pixel network queries
+    assert _render(scene, tmp_path / "out.exr", "--max-memory", str(200 / 2**20)) == 0
+    capsys.readouterr()
+    _fails(capsys, _render(scene, tmp_path / "out.exr", "--max-memory", str(200 / 2**20), "--method", "rpnn"),
+           "16x16 image needs about 384 KiB")

@@ -39,10 +39,10 @@ def phase_parameters(phase: PhaseSpec) -> np.ndarray:
     return mie_fit(phase.diameter_um) if phase.type == "mie" else henyey_greenstein(phase.g)
 
 
-# Peak bytes per pixel of a render and its preview: the float64 RGBA accumulator, the
-# float32 image, the preview's float64 temporaries and the renderers' per-pixel
-# arrays, with a margin.
-BYTES_PER_PIXEL = 256
+# Peak bytes per pixel of a render and its preview, by method, about twice those
+# measured (docs: the memory budget): the path tracer's float64 accumulator, float32
+# image and preview temporaries; the RPNN renderer's per-pixel network queries.
+BYTES_PER_PIXEL = {"path_trace": 256, "rpnn": 1536}
 # Largest condition number of a grid's index-to-world matrix: scale ratios up to 10^12,
 # far beyond any exported volume, with float64 steps still accurate.
 MAX_CONDITION = 1e12
@@ -67,11 +67,11 @@ def memory_limit(max_memory_gib: float | None = None) -> int | None:
     return int(max_memory_gib * 2**30) if max_memory_gib is not None else available_memory()
 
 
-def check_image_memory(camera: Camera | None, limit: int | None) -> int:
-    """The bytes a render of `camera`'s image needs; refused over `limit`."""
+def check_image_memory(camera: Camera | None, limit: int | None, method: str = "path_trace") -> int:
+    """The bytes a render of `camera`'s image by `method` needs; refused over `limit`."""
     if camera is None:
         return 0
-    needed = camera.width * camera.height * BYTES_PER_PIXEL
+    needed = camera.width * camera.height * BYTES_PER_PIXEL[method]
     if limit is not None and needed > limit:
         raise RpnnError(f"camera.resolution: a {camera.width}x{camera.height} image needs about "
                         f"{format_bytes(needed)} while rendering, over the memory limit of {format_bytes(limit)}",
@@ -130,11 +130,11 @@ class RenderScene:
 
 
 def build_render_scene(scene: SceneFile, device: str | torch.device = "cpu",
-                       max_memory_gib: float | None = None) -> RenderScene:
-    """Load every volume of `scene`; the image and the grids together must fit in
-    memory_limit(max_memory_gib)."""
+                       max_memory_gib: float | None = None, method: str = "path_trace") -> RenderScene:
+    """Load every volume of `scene`; the image rendered by `method` and the grids
+    together must fit in memory_limit(max_memory_gib)."""
     limit = memory_limit(max_memory_gib)
-    remaining = None if limit is None else limit - check_image_memory(scene.camera, limit)
+    remaining = None if limit is None else limit - check_image_memory(scene.camera, limit, method)
     media = []
     for i, spec in enumerate(scene.volumes):
         media.append(load_medium(spec, i, device, remaining))
