@@ -8,6 +8,7 @@ earlier output file untouched.
 from __future__ import annotations
 
 import argparse
+import errno
 import math
 import os
 import signal
@@ -15,6 +16,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
+from .atomic import WRITE_FIX
 from .errors import RpnnError
 from .process import tune_for_rendering
 
@@ -269,6 +271,13 @@ def main(argv: list[str] | None = None) -> int:
             bench_rpnn(args)
     except RpnnError as exc:
         print(f"rpnn: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        if exc.errno not in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+            raise
+        # a full disk outside the outputs' own writes, e.g. while numba saves its kernel cache
+        print(f"rpnn: error: {exc.strerror} while writing '{exc.filename or 'a file'}'; no output written\n"
+              f"  fix: {WRITE_FIX}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("rpnn: cancelled; no output written", file=sys.stderr)

@@ -40,7 +40,7 @@ def _check_finite(image: np.ndarray, cause: str) -> None:
     finite = np.isfinite(image)
     if not finite.all():
         pixels = int(np.count_nonzero(~finite.all(axis=-1)))
-        raise RpnnError(f"the render has {pixels} pixel{'s' * (pixels != 1)} that are NaN or infinite; no output "
+        raise RpnnError(f"the render has {pixels} non-finite pixel{'s' * (pixels != 1)} (NaN or infinite); no output "
                         f"written", cause)
 
 
@@ -134,8 +134,8 @@ def _read_finite_exr(path: Path, role: str) -> np.ndarray:
     finite = np.isfinite(image)
     if not finite.all():
         pixels = int(np.count_nonzero(~finite.all(axis=-1)))
-        raise RpnnError(f"the {role} image '{path}' has {pixels} pixel{'s' * (pixels != 1)} that are NaN or "
-                        "infinite, so no error metric is defined", "compare finite renders")
+        raise RpnnError(f"the {role} image '{path}' has {pixels} non-finite pixel{'s' * (pixels != 1)} (NaN or "
+                        "infinite), so no error metric is defined", "compare finite renders")
     return image
 
 

@@ -234,7 +234,7 @@ def test_non_finite_pixels_name_the_cause(tmp_path, scene, capsys, monkeypatch):
     monkeypatch.setattr(rpnn.render, "render_path_traced", with_a_nan)
     out = tmp_path / "out.exr"
     out.write_bytes(GOOD)
-    _fails(capsys, _render(scene, out), "2 pixels that are NaN or infinite", "largest sun irradiance is 1")
+    _fails(capsys, _render(scene, out), "2 non-finite pixels (NaN or infinite)", "largest sun irradiance is 1")
     assert out.read_bytes() == GOOD
     _no_temporaries(tmp_path)
 
