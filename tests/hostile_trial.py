@@ -351,11 +351,14 @@ def sweep(root: Path) -> Counter:
             scene_path, out, log = folder / "scene.json", folder / "out.exr", folder / "log.txt"
             scene_path.write_text(json.dumps(prop._mutated(base, field_path, value)))
             out.write_bytes(GOOD)
-            status = prop._run_forked(["render", str(scene_path), "-o", str(out), "--progress", "none",
-                                       "--threads", "1"], log, prop.SECONDS_PER_EXAMPLE)
+            status, interrupted = prop._run_forked(["render", str(scene_path), "-o", str(out), "--progress", "none",
+                                                    "--threads", "1"], log, prop.SECONDS_PER_EXAMPLE)
             err = log.read_text(errors="replace")
             if status is None:
-                outcome, detail = "hang", f"killed after {prop.SECONDS_PER_EXAMPLE} s"
+                outcome, detail = "hang", f"Ctrl-C after {prop.SECONDS_PER_EXAMPLE} s did not end it"
+            elif interrupted:
+                long_work = prop._long_work(field_path, value) and status == 130
+                outcome, detail = ("clean" if long_work else "hang"), f"cancelled after {prop.SECONDS_PER_EXAMPLE} s"
             elif "Traceback" in err or status not in (0, 2):
                 outcome, detail = "traceback", err.strip().splitlines()[-1] if err.strip() else f"exit {status}"
             elif status == 0 and not np.isfinite(read_exr(out)).all():
