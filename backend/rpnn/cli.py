@@ -55,6 +55,13 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _non_negative_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value) or value < 0.0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
 def _file_type(suffix: str):
     """A path ending in `suffix` (case-insensitive): the format written is the one its name says."""
     def parse(text: str) -> Path:
@@ -148,7 +155,7 @@ def _parser() -> argparse.ArgumentParser:
                        help="the rate at the last step (cosine decay; equal to --learning-rate for a constant rate)")
     train.add_argument("--epochs", type=_positive_int, default=20)
     train.add_argument("--seed", type=_seed, default=0, help="seed of the initial weights and the batch order")
-    train.add_argument("--minutes", type=_positive_float, help="stop after this much training time (resumable)")
+    train.add_argument("--minutes", type=_non_negative_float, help="stop after this much training time (resumable)")
     # The shipped networks are too small for torch's threads to pay: on the 2-core
     # development machine 2 epochs of k6-w64 took 0.2 min on 1 thread, 0.5 min on 2.
     train.add_argument("--threads", type=_positive_int, default=1,
