@@ -2,8 +2,6 @@
 to rpnn/scene/schema.py): every feature exported from Blender gives a valid file, and
 the extension zip carries the module's real content."""
 
-import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
