@@ -304,6 +304,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def run() -> None:
+    """The `rpnn` executable: main(), and after a cancel an exit without the interpreter's
+    shutdown (torch's and numba's finalizers take about a second), so a cancelled render
+    ends promptly; every output's cleanup has run by then."""
+    code = main()
+    if code == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
 
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -56,6 +56,6 @@ def test_signal_ends_a_running_render_quickly_and_keeps_the_old_output(tmp_path,
         proc.wait()
     assert proc.returncode == 130, stderr
     assert "cancelled" in stderr
-    assert seconds < 2.0, f"the render took {seconds:.1f} s to end after the signal"
+    assert seconds < 1.0, f"the render took {seconds:.1f} s to end after the signal"
     assert output.read_bytes() == b"the previous render"
     assert not any(p.name != output.name and p.suffix in (".exr", ".tmp") for p in tmp_path.iterdir())

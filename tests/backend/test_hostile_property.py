@@ -5,9 +5,7 @@ runs rpnn.cli.main in a forked child of the test process (compiled kernels inher
 about 0.1 s at 4x4 pixels and one sample), so a kernel that never returns is killed at
 the bound instead of hanging the test.
 
-RPNN_PROPERTY_EXAMPLES sets the number of examples (default 300). The cases listed in
-OPEN_ELSEWHERE (found by this test, owned by the scene parser's and the kernels' work)
-are not drawn unless RPNN_PROPERTY_STRICT=1: rerun with it once those are in."""
+RPNN_PROPERTY_EXAMPLES sets the number of examples (default 300)."""
 
 import json
 import math
@@ -20,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, assume, given, settings, strategies as st
+from hypothesis import HealthCheck, Phase, given, settings, strategies as st
 
 from rpnn.cli import main
 from rpnn.image_io import read_exr
@@ -117,28 +115,8 @@ def compiled(tmp_path_factory):
     assert main(["render", str(scene_path), "-o", str(folder / "out.exr"), "--progress", "none"]) == 0
 
 
-def _huge_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and abs(value) > 1.7e308
-
-
 def _number_at_least(value, bound: float) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and value >= bound
-
-
-def _positive_below(value, bound: float) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < bound
-
-
-# (owner: what fails) -> does (field, value) hit it
-OPEN_ELSEWHERE = {
-    "scene parser: an integer beyond float range raises OverflowError (a traceback)":
-        lambda field, value: _huge_int(value),
-    # delta tracking's steps grow with the optical depth: density 1e12 took 3 s here, 1e15 outlived Ctrl-C
-    "kernels: a density of 1e13 or more takes beyond the bound in one uninterruptible pass (issue 28, part 4)":
-        lambda field, value: field[-1] == "density" and _number_at_least(value, 1e13),
-    "kernels / scene parser: a focal length below 1e-300 mm never finishes":
-        lambda field, value: field[-1] == "focal_length_mm" and _positive_below(value, 1e-300),
-}
 
 
 def _long_work(field: tuple, value) -> bool:
@@ -146,10 +124,6 @@ def _long_work(field: tuple, value) -> bool:
     progress and end on Ctrl-C (exit 130), not finish within the bound."""
     return (field[-2:] == ("render", "samples") and _number_at_least(value, 10**5)) or \
         (len(field) == 3 and field[:2] == ("camera", "resolution") and _number_at_least(value, 10**5))
-
-
-def _open_elsewhere(field: tuple, value) -> bool:
-    return os.environ.get("RPNN_PROPERTY_STRICT") != "1" and any(hit(field, value) for hit in OPEN_ELSEWHERE.values())
 
 
 values = st.one_of(st.sampled_from(EXTREME_NUMBERS), st.sampled_from(WRONG_TYPES), st.just(REMOVE),
@@ -164,7 +138,6 @@ values = st.one_of(st.sampled_from(EXTREME_NUMBERS), st.sampled_from(WRONG_TYPES
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(field=st.sampled_from(FIELDS), value=values)
 def test_a_mutated_scene_renders_finite_or_fails_clearly(compiled, tmp_path_factory, field, value):
-    assume(not _open_elsewhere(field, value))
     folder = tmp_path_factory.mktemp("mutant")
     scene = _mutated(_base(folder), field, value)
     if value is not REMOVE and field[-1] == "vdb" and isinstance(value, str) and value:

@@ -39,9 +39,8 @@ def phase_parameters(phase: PhaseSpec) -> np.ndarray:
     return mie_fit(phase.diameter_um) if phase.type == "mie" else henyey_greenstein(phase.g)
 
 
-# Peak bytes per pixel of a render and its preview, by method, about twice those
-# measured (docs: the memory budget): the path tracer's float64 accumulator, float32
-# image and preview temporaries; the RPNN renderer's per-pixel network queries.
+# Peak bytes per pixel of a render and its preview, by method: about twice those
+# measured (docs/input-and-limits.md, "Memory budget").
 BYTES_PER_PIXEL = {"path_trace": 256, "rpnn": 1536}
 # Largest condition number of a grid's index-to-world matrix: scale ratios up to 10^12,
 # far beyond any exported volume, with float64 steps still accurate.
