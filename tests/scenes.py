@@ -55,3 +55,13 @@ def write_scene(folder: Path, scene: dict, name: str = "scene.json") -> Path:
     path = Path(folder) / name
     path.write_text(json.dumps(scene))
     return path
+
+
+def with_value(scene: dict, path: list, value) -> dict:
+    """A deep copy of `scene` with the field at `path` (keys and list indices) set to `value`."""
+    scene = json.loads(json.dumps(scene))
+    target = scene
+    for key in path[:-1]:
+        target = target[key]
+    target[path[-1]] = value
+    return scene

@@ -9,7 +9,7 @@ import pytest
 from rpnn.cli import main
 from rpnn.image_io import read_exr
 from rpnn.volume.vdb import openvdb_module
-from scenes import box_matrix, scene_dict, write_grid, write_scene
+from scenes import box_matrix, scene_dict, with_value, write_grid, write_scene
 
 
 @pytest.fixture
@@ -31,15 +31,6 @@ def _run(tmp_path, scene, capsys):
     return err
 
 
-def _with(scene, path, value):
-    scene = json.loads(json.dumps(scene))
-    target = scene
-    for key in path[:-1]:
-        target = target[key]
-    target[path[-1]] = value
-    return scene
-
-
 def test_good_scene_renders(tmp_path, good, capsys):
     path = write_scene(tmp_path, good)
     samples = 256
@@ -58,18 +49,18 @@ def test_good_scene_renders(tmp_path, good, capsys):
 
 
 def test_missing_vdb(tmp_path, good, capsys):
-    err = _run(tmp_path, _with(good, ["volumes", 0, "vdb"], str(tmp_path / "nope.vdb")), capsys)
+    err = _run(tmp_path, with_value(good, ["volumes", 0, "vdb"], str(tmp_path / "nope.vdb")), capsys)
     assert "volumes[0].vdb" in err and "does not exist" in err and "fix:" in err
 
 
 def test_unreadable_vdb(tmp_path, good, capsys):
     (tmp_path / "junk.vdb").write_bytes(b"not a vdb at all")
-    err = _run(tmp_path, _with(good, ["volumes", 0, "vdb"], str(tmp_path / "junk.vdb")), capsys)
+    err = _run(tmp_path, with_value(good, ["volumes", 0, "vdb"], str(tmp_path / "junk.vdb")), capsys)
     assert "not a readable OpenVDB file" in err
 
 
 def test_missing_grid(tmp_path, good, capsys):
-    err = _run(tmp_path, _with(good, ["volumes", 0, "grid"], "temperature"), capsys)
+    err = _run(tmp_path, with_value(good, ["volumes", 0, "grid"], "temperature"), capsys)
     assert "no grid named 'temperature'" in err and "density" in err
 
 
@@ -79,7 +70,7 @@ def test_non_float_grid(tmp_path, good, capsys):
     grid.copyFromArray(np.ones((3, 3, 3), np.int32))
     grid.name = "density"
     vdb.write(str(tmp_path / "int.vdb"), grids=[grid])
-    err = _run(tmp_path, _with(good, ["volumes", 0, "vdb"], str(tmp_path / "int.vdb")), capsys)
+    err = _run(tmp_path, with_value(good, ["volumes", 0, "vdb"], str(tmp_path / "int.vdb")), capsys)
     assert "not a float grid" in err
 
 
@@ -92,18 +83,18 @@ def test_bad_density_values(tmp_path, good, capsys, value, words):
     grid.name = "density"
     vdb = tmp_path / "badvalues.vdb"
     vdb_module.write(str(vdb), grids=[grid])
-    err = _run(tmp_path, _with(good, ["volumes", 0, "vdb"], str(vdb)), capsys)
+    err = _run(tmp_path, with_value(good, ["volumes", 0, "vdb"], str(vdb)), capsys)
     assert words in err
 
 
 def test_empty_grid(tmp_path, good, capsys):
     vdb = write_grid(tmp_path, np.zeros((4, 4, 4), np.float32), "empty.vdb")
-    err = _run(tmp_path, _with(good, ["volumes", 0, "vdb"], str(vdb)), capsys)
+    err = _run(tmp_path, with_value(good, ["volumes", 0, "vdb"], str(vdb)), capsys)
     assert "no active voxels" in err
 
 
 def test_zero_resolution(tmp_path, good, capsys):
-    err = _run(tmp_path, _with(good, ["camera", "resolution"], [0, 16]), capsys)
+    err = _run(tmp_path, with_value(good, ["camera", "resolution"], [0, 16]), capsys)
     assert "camera.resolution" in err and "zero resolution" in err
 
 
@@ -113,12 +104,12 @@ def test_malformed_json(tmp_path, capsys):
 
 
 def test_unknown_version(tmp_path, good, capsys):
-    err = _run(tmp_path, _with(good, ["version"], 99), capsys)
+    err = _run(tmp_path, with_value(good, ["version"], 99), capsys)
     assert "unknown version 99" in err
 
 
 def test_zero_length_sun_direction(tmp_path, good, capsys):
-    scene = _with(good, ["suns"], [{"direction": [0, 0, 0], "irradiance": [1, 1, 1]}])
+    scene = with_value(good, ["suns"], [{"direction": [0, 0, 0], "irradiance": [1, 1, 1]}])
     err = _run(tmp_path, scene, capsys)
     assert "suns[0].direction" in err and "zero length" in err
 
@@ -133,7 +124,7 @@ def test_zero_length_sun_direction(tmp_path, good, capsys):
     (["volumes"], [], "volumes"),
 ])
 def test_invalid_fields_name_the_field(tmp_path, good, capsys, path, value, field):
-    err = _run(tmp_path, _with(good, path, value), capsys)
+    err = _run(tmp_path, with_value(good, path, value), capsys)
     assert f"'{field}'" in err
 
 
@@ -145,7 +136,7 @@ def test_unwritable_output_folder(tmp_path, good, capsys):
 
 def test_rpnn_with_a_missing_model(tmp_path, good, capsys):
     path = tmp_path / "scene.json"
-    path.write_text(json.dumps(_with(good, ["render", "method"], "rpnn")))
+    path.write_text(json.dumps(with_value(good, ["render", "method"], "rpnn")))
     output = tmp_path / "out.exr"
     status = main(["render", str(path), "-o", str(output), "--model", str(tmp_path / "none.safetensors"),
                    "--progress", "none"])
@@ -154,5 +145,5 @@ def test_rpnn_with_a_missing_model(tmp_path, good, capsys):
 
 def test_rpnn_refuses_a_scene_outside_the_models_domain(tmp_path, good, capsys):
     # The fixture's HG g = 0 and albedo 0.9 are outside the shipped model's training domain.
-    err = _run(tmp_path, _with(good, ["render", "method"], "rpnn"), capsys)
+    err = _run(tmp_path, with_value(good, ["render", "method"], "rpnn"), capsys)
     assert "trained for Henyey-Greenstein" in err and "--method path_trace" in err

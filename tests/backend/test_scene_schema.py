@@ -15,7 +15,7 @@ from rpnn.cli import main
 from rpnn.errors import RpnnError
 from rpnn.scene import schema
 from rpnn.scene.format import RenderSettings, load_scene_file, parse_scene
-from scenes import box_matrix, scene_dict, write_grid
+from scenes import box_matrix, scene_dict, with_value, write_grid
 
 REPO = Path(__file__).resolve().parents[2]
 SCHEMA_FILE = REPO / "backend" / "rpnn" / "scene" / "schema.py"
@@ -26,15 +26,6 @@ def good(tmp_path):
     vdb = write_grid(tmp_path, np.ones((4, 4, 4), np.float32))
     return scene_dict(str(vdb), box_matrix(1.0, 4), samples=1,
                       suns=[{"direction": [0, 0, -1], "irradiance": [1, 1, 1], "angle": 0.01}])
-
-
-def _with(scene, path, value):
-    scene = json.loads(json.dumps(scene))
-    target = scene
-    for key in path[:-1]:
-        target = target[key]
-    target[path[-1]] = value
-    return scene
 
 
 def _error(data) -> str:
@@ -73,25 +64,25 @@ def _error(data) -> str:
     (["volumes", 0, "phase"], {"g": 0.5}, ["'volumes[0].phase.type' is missing"]),
 ])
 def test_every_number_is_checked_for_type_finiteness_and_range(good, path, value, words):
-    message = _error(_with(good, path, value))
+    message = _error(with_value(good, path, value))
     for word in words:
         assert word in message, message
 
 
 def test_a_tiny_voxel_is_not_singular_but_a_flat_axis_is(good):
     tiny = [[1e-6, 0, 0, 0], [0, 1e-6, 0, 0], [0, 0, 1e-6, 0], [0, 0, 0, 1]]
-    assert parse_scene(_with(good, ["volumes", 0, "index_to_world"], tiny)).volumes[0].index_to_world[0, 0] == 1e-6
+    assert parse_scene(with_value(good, ["volumes", 0, "index_to_world"], tiny)).volumes[0].index_to_world[0, 0] == 1e-6
     for flat in ([[1, 1, 0, 0], [0, 1e-12, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],  # two axes (columns) parallel
                  [[1, 0, 0, 0], [0, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]):  # a zero scale
-        assert "singular" in _error(_with(good, ["volumes", 0, "index_to_world"], flat))
+        assert "singular" in _error(with_value(good, ["volumes", 0, "index_to_world"], flat))
 
 
 def test_total_light_is_bounded_so_a_render_cannot_overflow_float32(good):
     # Each sun alone is within the bound, their sum is not.
     suns = [{"direction": [0, 0, -1], "irradiance": [6e19, 0, 0]}] * 2
-    message = _error(_with(good, ["suns"], suns))
+    message = _error(with_value(good, ["suns"], suns))
     assert "1.2e+20 in R" in message and "float32" in message
-    parse_scene(_with(good, ["suns"], suns[:1]))
+    parse_scene(with_value(good, ["suns"], suns[:1]))
 
 
 @pytest.mark.parametrize("path, key, suggestion", [
@@ -127,7 +118,7 @@ def test_a_key_given_twice_is_an_error(tmp_path, good):
 
 def test_seed_beyond_int64_is_a_clear_cli_error(tmp_path, good, capsys):
     path = tmp_path / "scene.json"
-    path.write_text(json.dumps(_with(good, ["render", "seed"], 2**70)))
+    path.write_text(json.dumps(with_value(good, ["render", "seed"], 2**70)))
     assert main(["render", str(path), "-o", str(tmp_path / "out.exr"), "--progress", "none"]) == 2
     err = capsys.readouterr().err
     assert "'render.seed'" in err and "Traceback" not in err and not (tmp_path / "out.exr").exists()

@@ -374,29 +374,7 @@ def test_vdb_sequence_exports_the_current_frame(tmp_path):
 def test_volume_scatter_mie_with_absorption_exports_cycles_coefficients(tmp_path):
     result = run_blender(EXPORT + f"""
         scene = empty_scene()
-        material = bpy.data.materials.new("mie")
-        material.use_nodes = True
-        tree = material.node_tree
-        tree.nodes.clear()
-        out = tree.nodes.new("ShaderNodeOutputMaterial")
-        attribute = tree.nodes.new("ShaderNodeAttribute")
-        attribute.attribute_name = "density"
-        scale = tree.nodes.new("ShaderNodeMath")
-        scale.operation = "MULTIPLY"
-        scale.inputs[1].default_value = 5.0
-        tree.links.new(attribute.outputs["Fac"], scale.inputs[0])
-        scatter = tree.nodes.new("ShaderNodeVolumeScatter")
-        scatter.phase = "MIE"
-        scatter.inputs["Diameter"].default_value = 12.0
-        scatter.inputs["Color"].default_value = (0.9, 0.9, 0.9, 1)
-        absorb = tree.nodes.new("ShaderNodeVolumeAbsorption")
-        absorb.inputs["Color"].default_value = (0.9, 0.9, 0.9, 1)
-        add = tree.nodes.new("ShaderNodeAddShader")
-        tree.links.new(scale.outputs[0], scatter.inputs["Density"])
-        tree.links.new(scale.outputs[0], absorb.inputs["Density"])
-        tree.links.new(scatter.outputs[0], add.inputs[0])
-        tree.links.new(absorb.outputs[0], add.inputs[1])
-        tree.links.new(add.outputs[0], out.inputs["Volume"])
+        material = scatter_material("mie", phase="MIE", diameter=12.0)
         add_volume(scene, cloud_vdb({str(tmp_path / 'c.vdb')!r}), material)
         add_camera(scene)
         add_sun(scene)
