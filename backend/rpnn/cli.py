@@ -19,12 +19,7 @@ from . import __version__
 from .atomic import WRITE_FIX
 from .errors import RpnnError
 from .process import tune_for_rendering, use_kernel_cache_of_these_sources
-
-
-# Counts (samples, paths, bounces) stay below 2^31 so that products of two of them
-# index samples in the kernels' int64 without overflow; seeds are the kernels' int64.
-MAX_COUNT = 2**31 - 1
-SEED_RANGE = (-(2**63), 2**63 - 1)
+from .scene.schema import MAX_COUNT, MAX_SEED  # the scene file's ranges hold for the options too
 
 
 def _positive_int(text: str) -> int:
@@ -43,8 +38,8 @@ def _non_negative_int(text: str) -> int:
 
 def _seed(text: str) -> int:
     value = int(text)
-    if not SEED_RANGE[0] <= value <= SEED_RANGE[1]:
-        raise argparse.ArgumentTypeError(f"must be a 64-bit signed integer (|seed| < 2^63), got {value}")
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be from 0 to 2^63 - 1, got {value}")
     return value
 
 
@@ -110,8 +105,8 @@ def _parser() -> argparse.ArgumentParser:
                              "smoothest at low sample counts; 1: the network queried one bounce later, less biased, "
                              "noisier; auto, the default: 1 from 128 samples per pixel on, else 0; see docs/rpnn.md)")
     render.add_argument("--samples", type=_positive_int, help="override samples per pixel")
-    render.add_argument("--seed", type=_seed, help="override the random seed (a 64-bit signed integer)")
-    render.add_argument("--max-bounces", type=int,
+    render.add_argument("--seed", type=_seed, help="override the random seed (0 to 2^63 - 1)")
+    render.add_argument("--max-bounces", type=_non_negative_int,
                         help="path tracing: override the scene's render.max_bounces (scatter vertices 0..N are "
                              "shaded; 0: single scattering). RPNN ignores it: its path-traced orders follow "
                              "--explicit-bounces, its fallback paths the model's training setting")

@@ -13,7 +13,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .atomic import atomic_outputs, check_outputs, write_errors
-from .cli import MAX_COUNT, SEED_RANGE
 from .errors import RpnnError
 from .process import set_threads
 from .progress import progress_reporter
@@ -56,15 +55,6 @@ def render_command(args: argparse.Namespace) -> None:
     samples = args.samples or settings.samples
     seed = settings.seed if args.seed is None else args.seed
     max_bounces = settings.max_bounces if args.max_bounces is None else args.max_bounces
-    if not 0 <= max_bounces <= MAX_COUNT:
-        raise RpnnError(f"the maximum bounce count is {max_bounces}",
-                        f"use 0 (single scattering) to {MAX_COUNT} (render.max_bounces or --max-bounces)")
-    # the scene file's values too: the kernels take int64 and sample indices times --direct-samples
-    if not 1 <= samples <= MAX_COUNT:
-        raise RpnnError(f"samples per pixel is {samples}", f"use 1 to {MAX_COUNT} (render.samples or --samples)")
-    if not SEED_RANGE[0] <= seed <= SEED_RANGE[1]:
-        raise RpnnError(f"the seed is {seed}, outside the kernels' 64-bit range",
-                        "use a seed with |seed| < 2^63 (render.seed or --seed)")
     outputs = {"-o": args.output, "--preview": args.preview}
     inputs = {"the scene file": args.scene,
               **{f"the VDB of volumes[{i}]": spec.vdb for i, spec in enumerate(scene_file.volumes)},

@@ -12,7 +12,7 @@ import pytest
 
 from rpnn.cli import main
 from rpnn.image_io import read_exr, write_exr
-from rpnn.volume.vdb import openvdb_module
+from rpnn.volume.vdb import format_bytes, openvdb_module
 from scenes import box_matrix, scene_dict, write_grid, write_scene
 
 GOOD = b"previous good render"
@@ -156,7 +156,7 @@ def test_compare_diff_equal_to_an_input_is_refused(tmp_path, capsys):
 # 2. options within the kernels' integer range
 
 @pytest.mark.parametrize("option, value", [("--samples", str(2**64)), ("--samples", str(2**31)),
-                                           ("--seed", str(2**70)), ("--seed", str(-(2**63) - 1)),
+                                           ("--seed", str(2**70)), ("--seed", "-1"), ("--max-bounces", str(2**40)),
                                            ("--direct-samples", str(2**40)), ("--max-memory", "nan"),
                                            ("--max-memory", "0")])
 def test_out_of_range_options_are_refused(tmp_path, scene, capsys, option, value):
@@ -165,14 +165,10 @@ def test_out_of_range_options_are_refused(tmp_path, scene, capsys, option, value
     assert exit_.value.code == 2 and option in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("seed", [2**63 - 1, -(2**63)])
+@pytest.mark.parametrize("seed", [0, 2**63 - 1])
 def test_extreme_seeds_render(tmp_path, scene, seed):
     assert _render(scene, tmp_path / "out.exr", "--seed", str(seed)) == 0
     assert np.isfinite(read_exr(tmp_path / "out.exr")).all()
-
-
-def test_out_of_range_max_bounces_is_refused(tmp_path, scene, capsys):
-    _fails(capsys, _render(scene, tmp_path / "out.exr", "--max-bounces", str(2**40)), "--max-bounces")
 
 
 # 3. memory budgets before allocation
@@ -180,11 +176,11 @@ def test_out_of_range_max_bounces_is_refused(tmp_path, scene, capsys):
 def test_huge_resolution_is_refused_before_allocation(tmp_path, capsys):
     vdb = write_grid(tmp_path, np.ones((4, 4, 4), np.float32))
     data = scene_dict(str(vdb), box_matrix(1.0, 4), samples=1)
-    data["camera"]["resolution"] = [100000, 100000]
+    data["camera"]["resolution"] = [60000, 60000]  # within the format's 65536, far over any machine's memory
     out = tmp_path / "out.exr"
     out.write_bytes(GOOD)
-    _fails(capsys, _render(write_scene(tmp_path, data), out), "100000x100000", "TiB", "memory limit",
-                 "--max-memory")
+    _fails(capsys, _render(write_scene(tmp_path, data), out), "60000x60000", "GiB", "memory limit",
+           "--max-memory")
     assert out.read_bytes() == GOOD
 
 
@@ -357,11 +353,11 @@ def test_compare_input_that_is_not_an_exr(tmp_path, capsys, kind, words):
     _fails(capsys, _within(60, lambda: main(["compare", str(test), str(tmp_path / "r.exr")])), words)
 
 
-@pytest.mark.parametrize("entry", [1e308, -1e308, 1e13])
-def test_an_ill_conditioned_grid_transform_is_refused(tmp_path, capsys, entry):
+@pytest.mark.parametrize("ratio", [1e13, 1e-13])
+def test_an_ill_conditioned_grid_transform_is_refused(tmp_path, capsys, ratio):
     vdb = write_grid(tmp_path, np.ones((4, 4, 4), np.float32))
     matrix = box_matrix(1.0, 4)
-    matrix[0][1] = entry  # extreme shear: rendering through its inverse never ended
+    matrix[1][1] *= ratio  # a scale ratio the format accepts (not singular) whose inverse is useless
     scene = write_scene(tmp_path, scene_dict(str(vdb), matrix, samples=1))
     _fails(capsys, _within(60, lambda: _render(scene, tmp_path / "out.exr")), "volumes[0].index_to_world",
            "too skewed")
@@ -376,11 +372,10 @@ def test_a_message_quoting_undecodable_text_still_prints(tmp_path, scene, capfd)
     assert status == 2 and "no grid named '\\udcff'" in err and "Traceback" not in err, err
 
 
-def test_an_absurd_resolution_is_refused_by_the_budget(tmp_path, capsys):
-    vdb = write_grid(tmp_path, np.ones((4, 4, 4), np.float32))
-    data = scene_dict(str(vdb), box_matrix(1.0, 4), samples=1)
-    data["camera"]["resolution"] = [10**400, 4]
-    _fails(capsys, _render(write_scene(tmp_path, data), tmp_path / "out.exr"), "about 10^", "--max-memory")
+def test_absurd_byte_counts_format_without_overflow():
+    # a VDB's active box can span 2^32 voxels a side: 6e29 bytes, past every unit
+    assert format_bytes(8 * 2**96) == "5.63e+14 PiB"
+    assert format_bytes(10**400) == "about 10^400 B"
 
 
 def test_the_rpnn_renderer_budgets_more_per_pixel(tmp_path, scene, capsys):

@@ -31,6 +31,8 @@ print(code, os.environ.get("OMP_WAIT_POLICY"), "torch" in sys.modules)
 
 
 def _run(script: str, *args: str, env: dict | None = None) -> str:
+    # An in-process render earlier in the test session may have set the policy in ours.
+    env = env or {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
     out = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, env=env)
     assert out.returncode == 0, out.stderr
     return out.stdout.split("\n")[-2]

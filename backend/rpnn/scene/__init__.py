@@ -1,5 +1,4 @@
-"""The scene file: the one contract between the Blender add-on and the backend."""
+"""The scene file: the one contract between the Blender add-on and the backend.
 
-from .format import FORMAT_NAME, FORMAT_VERSION, SceneFile, load_scene_file, parse_scene
-
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "SceneFile", "load_scene_file", "parse_scene"]
+schema: the format itself (standard library only, shared with the add-on); format: the
+backend's reader; build: media, lights and camera for the kernels."""
