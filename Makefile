@@ -1,7 +1,7 @@
 # Two commands do all set-up on a fresh machine:
 #   make demo   render the bundled sample cloud headless through the Blender add-on,
 #               writing out/demo.exr and out/demo.png
-#   make test   run the test suite (make test-fast: without the Blender, bench and train tiers)
+#   make test   run the test suite (make test-fast: without the slow tiers)
 # Both create or reuse the virtual environment .venv (Python 3.11, pinned versions).
 # `make check-install` (run by CI) installs backend/ non-editable into a fresh venv outside
 # the checkout and renders the sample scene with it: a backend host without the repository.
@@ -46,9 +46,9 @@ extension: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q --rootdir=tests tests
 
-# Everything but the slow tiers (markers in tests/conftest.py): headless Blender, benchmarks, training.
+# Everything but the slow tiers (markers in tests/conftest.py).
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q --rootdir=tests -m "not blender and not bench and not train" tests
+	$(BIN)/python -m pytest -q --rootdir=tests -m "not blender and not bench and not train and not faults and not process" tests
 
 check-install:
 	PYTHON=$(PYTHON) bash .ci/check-install

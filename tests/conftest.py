@@ -15,6 +15,8 @@ MARKERS = {
     "blender": "runs headless Blender (the bpy wheel) in a subprocess",
     "bench": "runs a benchmark command end to end",
     "train": "generates training data and trains a network end to end",
+    "faults": "signals, kills, write faults and Hypothesis examples against running renders",
+    "process": "checks process set-up in fresh Python processes or builds the wheel (seconds each)",
 }
 
 

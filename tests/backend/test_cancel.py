@@ -31,6 +31,7 @@ def _slow_scene(folder: Path) -> Path:
     return write_scene(folder, scene)
 
 
+@pytest.mark.faults
 @pytest.mark.parametrize("signum, method", [(signal.SIGTERM, "path_trace"), (signal.SIGINT, "path_trace"),
                                             (signal.SIGTERM, "rpnn")])
 def test_signal_ends_a_running_render_quickly_and_keeps_the_old_output(tmp_path, signum, method):

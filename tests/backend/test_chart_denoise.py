@@ -13,6 +13,7 @@ from rpnn.scene.format import load_scene_file
 MEDIUM = Path(__file__).parents[2] / "samples" / "bench" / "medium.json"
 
 
+@pytest.mark.bench
 def test_cycles_oidn_rungs_are_denoised_and_less_noisy(tmp_path):
     pytest.importorskip("bpy")
     scene = load_scene_file(scene_copy(MEDIUM, 48, tmp_path))

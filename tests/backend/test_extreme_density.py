@@ -23,6 +23,7 @@ RPNN = Path(sys.executable).with_name("rpnn")
 SAMPLE_SCENE = Path(__file__).parents[2] / "samples" / "scenes" / "cumulus.json"
 
 
+@pytest.mark.faults
 @pytest.mark.parametrize("value", [1e30, 3e38])
 def test_an_absurd_grid_value_is_refused_quickly_naming_volume_value_and_fix(tmp_path, value):
     values = np.zeros((8, 8, 8), np.float32)
@@ -51,6 +52,7 @@ def test_the_refusal_threshold_is_the_optical_thickness_of_a_voxel():
         _medium(values, 1.01 * MAX_VOXEL_OPTICAL_THICKNESS / voxel)
 
 
+@pytest.mark.faults
 def test_the_step_cap_ends_a_ray_through_a_density_spike_as_if_opaque():
     # A spike the volume check would refuse: its majorant makes steps of ~1e-30, which a
     # float distance cannot even advance by, so without the cap the tracker never ends.

@@ -52,6 +52,7 @@ def _backend(script: str, *args: str, **kwargs) -> subprocess.Popen:
                             text=True, **kwargs)
 
 
+@pytest.mark.faults
 def test_file_size_limit_during_the_write_keeps_earlier_outputs(tmp_path, scene):
     out, preview = _outputs(tmp_path)
     script = """
@@ -99,6 +100,7 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
+@pytest.mark.faults
 def test_sigkill_during_the_write_keeps_earlier_outputs(tmp_path, scene):
     out, preview = _outputs(tmp_path)
     proc = _backend(KILLED_IN_THE_PNG_WRITE, "render", str(scene), "-o", str(out), "--preview", str(preview),
@@ -111,6 +113,7 @@ def test_sigkill_during_the_write_keeps_earlier_outputs(tmp_path, scene):
         f".out.exr.{proc.pid}.tmp", f".out.png.{proc.pid}.tmp"]
 
 
+@pytest.mark.faults
 def test_sigkill_at_random_times_leaves_the_old_or_the_new_output(tmp_path, scene):
     out, preview = _outputs(tmp_path)
     randomness = random.Random(7)

@@ -133,6 +133,7 @@ values = st.one_of(st.sampled_from(EXTREME_NUMBERS), st.sampled_from(WRONG_TYPES
 
 # No shrinking: an example is already one field and one value, and shrinking a hang
 # would cost the time bound per step.
+@pytest.mark.faults
 @settings(max_examples=int(os.environ.get("RPNN_PROPERTY_EXAMPLES", "300")), deadline=None, derandomize=True,
           phases=(Phase.explicit, Phase.reuse, Phase.generate),
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow, HealthCheck.filter_too_much])

@@ -12,6 +12,8 @@ import pytest
 from rpnn import process
 from rpnn.process import PACKAGE, kernel_cache_dir, use_kernel_cache_of_these_sources
 
+pytestmark = pytest.mark.process
+
 
 def _package(root: Path) -> Path:
     (root / "tracing").mkdir(parents=True)

@@ -7,7 +7,11 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
+
 from rpnn.neural.catalogue import shipped_models
+
+pytestmark = pytest.mark.process
 
 BACKEND = Path(__file__).resolve().parents[2] / "backend"
 

@@ -4,6 +4,10 @@ import os
 import subprocess
 import sys
 
+import pytest
+
+pytestmark = pytest.mark.process
+
 # Page faults per allocate-touch-free cycle of a 44 MB array (one descriptor chunk).
 FAULTS = """
 import resource, sys
