@@ -1,53 +1,14 @@
-"""The RPNN renderer (Kallweit et al. 2017, sec. 6).
+"""The RPNN renderer (Kallweit et al. 2017, sec. 6): albedo x (direct sun + the
+network's L_i per sun x its irradiance) at collisions along camera rays, plus the sky.
 
-The image is albedo x (direct sun + sum over suns of the network's L_i x that sun's
-irradiance) at collisions along camera rays (delta tracked; with explicit bounces,
-forced where the cloud does not cover a pixel fully, below), plus the sky where they
-escape. The two terms are expectations over the same collision distribution, so
-they are estimated with different sample counts:
-
-- direct sun + sky: the path tracer's own estimator cut after the first scatter
-  vertex (max_bounces = 0: ratio-tracked shadow ray to every sun, and the sky seen
-  directly or after one scattering), `direct_samples` per network sample (with
-  explicit bounces half as many, with a forced first scattering where the cloud does
-  not cover a pixel fully: `plan_direct_samples`).
-  These paths cost a few percent of a network query and carry most of the remaining
-  noise, so splitting them off makes the image converge much faster per second;
-- multiple scattering: per network sample a delta-tracked collision x and the
-  network's L_i(x) per sun (L_i is linear in irradiance; each sun gets its own
-  descriptor, the stencil pointing toward it) at unit irradiance. In the pixels that
-  are traced with a forced first scattering, x is that scattering's point instead,
-  weighted by its collision estimate (rpnn.tracing.image.camera_collisions): a query
-  wherever the ray meets density, not on the few rays that collide.
-
-With direct_samples = 1 both terms use the same collisions (the same random
-streams), exactly the paper's estimator.
-
-Explicit bounces (`explicit_bounces` = n > 0): the network is queried n
-phase-sampled, delta-tracked scatterings further along the path (at x_{n+1}, seen
-along the ray that reached it, weighted by the albedos on the way and, in forced
-pixels, the first collision's weight), and the
-path-traced term covers scattering orders 1..n+1 (max_bounces = n). Under a black sky
-this estimates the same image (with sky light it adds the sky's orders 2..n+1, which
-n = 0 lacks): it only moves the orders the network predicts later along the path,
-where its error is averaged over many query points instead of repeated at each
-camera-ray collision. The network's bias at thin, rarely trained points (the halo
-around a cloud) and at edges then mostly cancels, at the price of the bounce's
-noise (measured in docs/rpnn.md, "Explicit bounces"); n = 0 is the paper's.
-
-What a model supports is in its description (`domain`): albedo range, the HG g it
-was trained for, the optical cloud sizes seen in training. Outside that range the
-renderer refuses (phase, albedo) or warns (cloud size, backlit suns); sky light is
-path-traced for the explicit orders (once scattered, n + 1 times with n explicit
-bounces) and not predicted beyond them, which the renderer reports when the sky is
-not black.
-
-Out-of-distribution fallback: every descriptor is scored against the model's
-training-descriptor distribution (rpnn.neural.ood). A sample whose descriptor for any sun
-is outside it gets L_i from the path tracer instead (`fallback_paths` paths from the
-same collision, all suns and the sky; the estimator shared with the training data),
-so those samples are unbiased rather than guessed. The per-pixel fraction of network
-samples that fell back is returned with the image (the EXR's `fallback` channel).
+The direct sun and sky are the path tracer's estimator cut after the first scattering
+(`direct_samples` per network sample, as the sample plan decides); the network is
+queried at the camera ray's collision, or `explicit_bounces` phase-sampled scatterings
+later (the path-traced term then covers orders 1..n+1), and in forced pixels at the
+forced scattering weighted by its collision estimate. Samples whose descriptor lies
+outside the model's training distribution get L_i from `fallback_paths` path-traced
+paths instead. The estimator, its parts and their measurements: docs/rpnn.md,
+"Renderer" and "Out-of-distribution fallback".
 """
 
 from __future__ import annotations

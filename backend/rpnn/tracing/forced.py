@@ -1,32 +1,8 @@
-"""Forced first scattering: the camera ray's first scattering orders where a cloud
-barely covers a pixel.
-
-Along a camera ray the once-scattered light is the integral over distance t of
-T(0, t) sigma_s(t) L_s(t), L_s the light scattered at t toward the camera. Delta
-tracking estimates it with one collision drawn with density sigma_t T: where a cloud
-barely covers a pixel (optical depth tau << 1) a ray collides with probability ~tau,
-so the estimate is a rare hit with relative variance ~1 / tau. Here every ray that
-meets any density scatters:
-
-- the ray is ratio-tracked through the medium with tentative points at a rate of at
-  least the majorant, raised so that at least CANDIDATES fall on the ray
-  (`ratio_tracked_collision`): point i gets the weight w_i = T_i sigma_t / rate, T_i
-  the ratio-tracked transmittance up to it, and one point y is kept with probability
-  w_i / sum(w) (a reservoir);
-- the estimate is albedo x sum(w) x L_s(y), with L_s(y) the path tracer's own
-  (`trace`: next-event estimation to every sun, then the phase-sampled continuation
-  from scattering vertex 1 on), and the sky behind the cloud times the walk's final
-  transmittance; alpha is 1 minus that transmittance.
-
-It is unbiased: E[sum_i w_i L_s(t_i)] is the integral above (Campbell's theorem over
-the tentative points; each T_i is unbiased given its point), and choosing y with
-probability w_i / sum(w) keeps that expectation. sum(w) estimates 1 - T(0, inf) with
-little noise where the ray is thin (many tentative points, small weights) and,
-because the weights carry the transmittance, stays bounded where a ray through the
-pixel meets dense cloud. The estimator pays a shadow ray on every such ray instead of
-on ~tau of them: it gains in the pixels the RPNN renderer's pilot found no collision
-in and loses in opaque ones, where delta tracking's one collision has no noise in
-its position weight at all. It handles one medium (the RPNN renderer's scenes).
+"""Forced first scattering: the camera ray's first scattering where a cloud barely
+covers a pixel. Every ray that meets density scatters: ratio-tracked tentative points
+weighted w_i = T_i sigma_t / rate, one kept with probability w_i / sum(w), the estimate
+albedo x sum(w) x L_s(y). Unbiased by Campbell's theorem; one medium only. Derivation
+and measurements: docs/rpnn.md, "Forced first scattering".
 """
 
 import math
