@@ -26,7 +26,7 @@ from typing import Callable
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from scenes import box_matrix, scene_dict, write_grid, write_scene  # noqa: E402
+from scenes import box_matrix, scene_dict, set_at, write_grid, write_scene  # noqa: E402
 
 from rpnn.image_io import read_exr, write_exr  # noqa: E402
 from rpnn.volume.vdb import openvdb_module  # noqa: E402
@@ -178,12 +178,7 @@ def _link(folder: Path, target: Path, name: str) -> Path:
 
 
 def _edit(path, value):
-    def change(data):
-        target = data
-        for key in path[:-1]:
-            target = target[key]
-        target[path[-1]] = value
-    return change
+    return lambda data: set_at(data, path, value)
 
 
 ones = np.ones((4, 4, 4), np.float32)

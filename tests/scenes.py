@@ -57,11 +57,15 @@ def write_scene(folder: Path, scene: dict, name: str = "scene.json") -> Path:
     return path
 
 
-def with_value(scene: dict, path: list, value) -> dict:
-    """A deep copy of `scene` with the field at `path` (keys and list indices) set to `value`."""
-    scene = json.loads(json.dumps(scene))
-    target = scene
+def set_at(data, path: list, value) -> None:
+    """Set the field at `path` (keys and list indices) of nested JSON data in place."""
     for key in path[:-1]:
-        target = target[key]
-    target[path[-1]] = value
+        data = data[key]
+    data[path[-1]] = value
+
+
+def with_value(scene: dict, path: list, value) -> dict:
+    """A deep copy of `scene` with the field at `path` set to `value`."""
+    scene = json.loads(json.dumps(scene))
+    set_at(scene, path, value)
     return scene

@@ -13,7 +13,7 @@ from rpnn.errors import RpnnError
 from rpnn.neural.descriptor import DescriptorConfig
 from rpnn.neural.model_io import ModelFile, load_model, save_model
 from rpnn.neural.network import NetworkConfig, RadiancePredictor
-from scenes import box_matrix, scene_dict, write_grid, write_scene
+from scenes import box_matrix, scene_dict, set_at, write_grid, write_scene
 
 DOMAIN = {"albedo": [0.98, 1.0], "phase": {"type": "henyey_greenstein", "g": 0.0, "tolerance": 0.02},
           "cloud_size_mfp": [0.0, 1000.0], "max_bounces": 64}
@@ -36,12 +36,7 @@ def _edit(path, change):
 
 
 def _set(keys, value):
-    def change(description):
-        target = description
-        for key in keys[:-1]:
-            target = target[key]
-        target[keys[-1]] = value
-    return change
+    return lambda description: set_at(description, keys, value)
 
 
 def test_the_fixture_model_loads(model):
