@@ -25,11 +25,15 @@ def _model_files(path: Path) -> dict[str, Path]:
     return {"the model file": path, "the model description": path.with_suffix(".json")}
 
 
+def _non_finite_pixels(image: np.ndarray) -> int:
+    """How many pixels of an (H, W, C) image hold a NaN or infinite channel."""
+    return int(np.count_nonzero(~np.isfinite(image).all(axis=-1)))
+
+
 def _check_finite(image: np.ndarray, cause: str) -> None:
     """Refuse an image holding NaN or infinite pixels, naming their likely `cause`."""
-    finite = np.isfinite(image)
-    if not finite.all():
-        pixels = int(np.count_nonzero(~finite.all(axis=-1)))
+    pixels = _non_finite_pixels(image)
+    if pixels:
         raise RpnnError(f"the render has {pixels} non-finite pixel{'s' * (pixels != 1)} (NaN or infinite); no output "
                         f"written", cause)
 
@@ -118,9 +122,8 @@ def _read_finite_exr(path: Path, role: str) -> np.ndarray:
     from .image_io import read_exr
 
     image = read_exr(path)
-    finite = np.isfinite(image)
-    if not finite.all():
-        pixels = int(np.count_nonzero(~finite.all(axis=-1)))
+    pixels = _non_finite_pixels(image)
+    if pixels:
         raise RpnnError(f"the {role} image '{path}' has {pixels} non-finite pixel{'s' * (pixels != 1)} (NaN or "
                         "infinite), so no error metric is defined", "compare finite renders")
     return image
