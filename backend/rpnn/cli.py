@@ -89,8 +89,12 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("scene", type=Path, help="scene file (.json)")
     render.add_argument("-o", "--output", type=_file_type(".exr"), required=True, help="output .exr path")
     render.add_argument("--preview", type=_file_type(".png"), help="also write an sRGB PNG preview here (.png)")
-    render.add_argument("--method", choices=("path_trace", "rpnn"), help="override the scene's render.method")
-    render.add_argument("--model", type=Path, help="RPNN model file for --method rpnn (default: the shipped model)")
+    render.add_argument("--method", choices=("auto", "path_trace", "rpnn"),
+                        help="override the scene's render.method (its default: auto, the method predicted to reach "
+                             "the path tracer's noise at --samples fastest; the choice and its reason are printed "
+                             "and recorded in the EXR, see docs/benchmarks.md)")
+    render.add_argument("--model", type=Path, help="RPNN model file for --method rpnn or auto (default: the shipped "
+                                                   "model)")
     render.add_argument("--fallback-paths", type=_non_negative_int, default=4,
                         help="RPNN: path-traced L_i paths for each sample whose descriptor is outside the model's "
                              "training distribution (0: no fallback)")

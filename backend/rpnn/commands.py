@@ -62,13 +62,20 @@ def render_command(args: argparse.Namespace) -> None:
     outputs = {"-o": args.output, "--preview": args.preview}
     inputs = {"the scene file": args.scene,
               **{f"the VDB of volumes[{i}]": spec.vdb for i, spec in enumerate(scene_file.volumes)},
-              **(_model_files(args.model) if method == "rpnn" and args.model is not None else {})}
+              **(_model_files(args.model) if method in ("rpnn", "auto") and args.model is not None else {})}
     check_outputs(outputs, inputs)
     set_threads(args.threads)
     started = time.perf_counter()
     paths = [path for path in outputs.values() if path is not None]
+    auto = None
     with atomic_outputs(paths) as temps:
         scene = build_render_scene(scene_file, max_memory_gib=args.max_memory, method=method)
+        requested_bounces = args.explicit_bounces
+        if method == "auto":
+            auto = _choose_method(args, scene_file, scene, samples, max_bounces)
+            method, samples = auto.chosen.method, auto.chosen.samples
+            if method == "rpnn":
+                requested_bounces = auto.chosen.explicit_bounces
         if method == "rpnn":
             from .neural.catalogue import load_for_scene
             from .neural.plan import explicit_bounces_for
@@ -76,7 +83,7 @@ def render_command(args: argparse.Namespace) -> None:
 
             model, model_path, warnings = load_for_scene(args.model, scene_file, scene)
             check_outputs(outputs, _model_files(model_path))
-            bounces = explicit_bounces_for(samples) if args.explicit_bounces == "auto" else args.explicit_bounces
+            bounces = explicit_bounces_for(samples) if requested_bounces == "auto" else requested_bounces
             print(f"rpnn: model {model_path.name} ({model.descriptor.levels} levels, "
                   f"width {model.network.config.width}), {bounces} explicit bounce{'s' * (bounces != 1)}"
                   f"{' (auto)' if args.explicit_bounces == 'auto' else ''}", file=sys.stderr, flush=True)
@@ -105,7 +112,8 @@ def render_command(args: argparse.Namespace) -> None:
             rgba, denoised = denoise_scene_render(result.rgba, scene_file)
         with write_errors(paths):
             write_exr(temps[0], rgba, None if result.fallback is None else {"fallback": result.fallback},
-                      {"rpnn_denoise": json.dumps(denoised or {"denoiser": "off"})}, atomic=False)
+                      {"rpnn_denoise": json.dumps(denoised or {"denoiser": "off"}),
+                       **({"rpnn_auto": json.dumps(auto.record())} if auto is not None else {})}, atomic=False)
             if args.preview is not None:
                 write_png(temps[1], to_srgb8(rgba[..., :3]), atomic=False)
     print(json.dumps({"output": str(args.output), "method": method, "samples": samples,
@@ -113,9 +121,24 @@ def render_command(args: argparse.Namespace) -> None:
                       "total_seconds": round(time.perf_counter() - started, 3),
                       "paths_per_second": round(result.paths / max(result.seconds, 1e-9)),
                       **({"explicit_bounces": bounces} if method == "rpnn" else {}),
+                      **({"auto": auto.record()} if auto is not None else {}),
                       "denoise": denoised or {"denoiser": "off"},
                       **({"fallback_fraction": round(result.fallback_fraction, 6)} if result.fallback is not None
                          else {})}))
+
+
+def _choose_method(args: argparse.Namespace, scene_file: SceneFile, scene, samples: int, max_bounces: int):
+    """Auto's choice for this render, reported on stderr (and as a JSON line with --progress lines)."""
+    from .auto import choose
+
+    print("rpnn: auto: a pilot estimates each method's cost and noise", file=sys.stderr, flush=True)
+    choice = choose(scene_file, scene, samples, max_bounces, args.model, args.explicit_bounces, args.direct_samples,
+                    args.fallback_paths)
+    print(f"rpnn: auto: {choice.reason}", file=sys.stderr, flush=True)
+    if args.progress == "lines":
+        print(json.dumps({"progress": 0.0, "stage": "auto", "event": "auto", **choice.record()}), file=sys.stderr,
+              flush=True)
+    return choice
 
 
 def _read_finite_exr(path: Path, role: str) -> np.ndarray:

@@ -41,7 +41,7 @@ def phase_parameters(phase: PhaseSpec) -> np.ndarray:
 
 # Peak bytes per pixel of a render and its preview, by method: about twice those
 # measured (docs/input-and-limits.md, "Memory budget").
-BYTES_PER_PIXEL = {"path_trace": 256, "rpnn": 1536}
+BYTES_PER_PIXEL = {"path_trace": 256, "rpnn": 1536, "auto": 1536}  # auto may choose the RPNN
 # Largest condition number of a grid's index-to-world matrix: scale ratios up to 10^12,
 # far beyond any exported volume, with float64 steps still accurate.
 MAX_CONDITION = 1e12

@@ -21,7 +21,7 @@ from typing import Any
 
 FORMAT_NAME = "rpnn-scene"
 FORMAT_VERSION = 1
-METHODS = ("path_trace", "rpnn")
+METHODS = ("auto", "path_trace", "rpnn")
 DEFAULT_MAX_BOUNCES = 256
 
 # The tracing kernels take seeds as int64 (then reinterpret them as uint64).
@@ -349,7 +349,7 @@ class Camera:
 @dataclass(kw_only=True)
 class Render:
     SECTION = "render"
-    method: str = _spec(Text(METHODS), "path_trace")
+    method: str = _spec(Text(METHODS), "auto")
     samples: int = _spec(Integer(1, MAX_COUNT), 16)
     seed: int = _spec(Integer(0, MAX_SEED), 0)
     max_bounces: int = _spec(Integer(0, MAX_COUNT), DEFAULT_MAX_BOUNCES)

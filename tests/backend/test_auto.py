@@ -1,0 +1,96 @@
+"""`--method auto`: the pilot's counts and noise, the choice from the cost model, refusals, the record."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+import pytest
+
+from rpnn import auto
+from rpnn.bench.common import scene_copy
+from rpnn.cli import main
+from rpnn.scene.build import build_render_scene
+from rpnn.scene.format import load_scene_file
+
+BENCH = Path(__file__).parents[2] / "samples" / "bench"
+
+
+def _scene(tmp_path: Path, name: str, width: int = 32, **volume):
+    """A bundled benchmark scene at `width`, with its volume's fields replaced by `volume`."""
+    path = scene_copy(BENCH / f"{name}.json", width, tmp_path, f"{name}.json")
+    data = json.loads(path.read_text())
+    data["volumes"][0].update(volume)
+    path.write_text(json.dumps(data))
+    scene_file = load_scene_file(path)
+    return path, scene_file, build_render_scene(scene_file)
+
+
+def _choose(tmp_path, name, samples=64, **volume) -> auto.AutoChoice:
+    _, scene_file, scene = _scene(tmp_path, name, **volume)
+    return auto.choose(scene_file, scene, samples, scene_file.render.max_bounces)
+
+
+def test_noise_per_sample_is_the_relmse_of_one_sample():
+    rng = np.random.default_rng(0)
+    mean, sigma = 2.0, 0.5
+    images = [mean + sigma * rng.standard_normal((32, 32, 4)) for _ in range(64)]
+    expected = sigma ** 2 / (mean ** 2 + 0.01)
+    assert auto.noise_per_sample(images) == pytest.approx(expected, rel=0.05)
+
+
+def test_the_walk_counts_single_scattering_as_one_vertex_and_more_bounces_as_more(tmp_path):
+    _, _, scene = _scene(tmp_path, "medium", 16)
+    single = auto.count_paths(scene, 0)
+    assert set(np.unique(single.vertices)) <= {0, 1}  # a camera path's collision, or a miss
+    full = auto.count_paths(scene, 256)
+    assert full.coverage() == pytest.approx(single.coverage())  # the same camera collisions start both
+    # At albedo 0.99 and 50 mean free paths a path scatters many times before it leaves.
+    assert full.vertices_up_to(257) > 3 * single.vertices_up_to(1)
+    assert full.shadow_steps > 0.0
+
+
+def test_a_thin_cloud_is_path_traced(tmp_path):
+    choice = _choose(tmp_path, "thin")
+    pt, rpnn = choice.candidates
+    assert rpnn.refused is None, rpnn.refused  # a real comparison, not a refusal
+    assert choice.chosen.method == "path_trace" and choice.chosen.samples == 64
+    assert rpnn.seconds > pt.seconds
+    assert choice.reason.startswith("path tracing: predicted")
+
+
+def test_a_dense_cloud_in_the_models_domain_gets_the_rpnn(tmp_path):
+    # medium is 50 mean free paths across; x3 is 150, inside the training sizes (10-200).
+    choice = _choose(tmp_path, "medium", density=75.0)
+    assert choice.chosen.method == "rpnn", choice.reason
+    assert choice.chosen.model is not None and choice.chosen.samples >= 1
+    assert choice.reason.startswith("the RPNN: predicted")
+
+
+@pytest.mark.parametrize("volume, problem", [
+    ({"phase": {"type": "henyey_greenstein", "g": 0.5}}, "phase"),
+    ({"albedo": [1.0, 1.0, 1.0]}, "known brightness error"),
+])
+def test_the_rpnn_is_refused_outside_its_domain_with_the_reason(tmp_path, volume, problem):
+    choice = _choose(tmp_path, "medium", density=75.0, **volume)
+    rpnn = choice.candidates[1]
+    assert choice.chosen.method == "path_trace"
+    assert rpnn.refused is not None and problem in rpnn.refused
+    assert rpnn.refused in choice.reason
+
+
+def test_the_choice_is_reported_and_recorded_in_the_exr(tmp_path, capsys):
+    path, _, _ = _scene(tmp_path, "thin", 16)
+    data = json.loads(path.read_text())
+    del data["render"]["method"]  # the format's default
+    path.write_text(json.dumps(data))
+    out = tmp_path / "auto.exr"
+    assert main(["render", str(path), "-o", str(out), "--samples", "4", "--progress", "lines", "--threads", "2"]) == 0
+    captured = capsys.readouterr()
+    line = json.loads(captured.out.strip().splitlines()[-1])
+    assert line["method"] == line["auto"]["method"] == "path_trace"  # auto is the default
+    assert f"rpnn: auto: {line['auto']['reason']}" in captured.err
+    events = [json.loads(x) for x in captured.err.splitlines() if x.startswith("{") and '"event": "auto"' in x]
+    assert len(events) == 1 and events[0]["reason"] == line["auto"]["reason"]
+    with OpenEXR.File(str(out)) as exr:
+        assert json.loads(exr.header()["rpnn_auto"]) == line["auto"]
