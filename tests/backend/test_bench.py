@@ -55,7 +55,7 @@ def test_chart_end_to_end(tmp_path, capsys):
         rows = list(csv.DictReader(f))
     assert {r["label"] for r in rows} == {"path tracer", "path tracer + OIDN", "Cycles", "Cycles + OIDN",
                                           "Cycles + OIDN, adaptive", "RPNN rpnn-k5-w64", "RPNN default + OIDN",
-                                          "RPNN default, no fallback"}
+                                          "RPNN default, no fallback", "Auto", "Auto + OIDN"}
     assert all(float(r["relmse"]) > 0 and 0 < float(r["flip"]) < 1 for r in rows)
     summary = json.loads((out / "chart.json").read_text())["scenes"][0]
     assert summary["default_model"] == "rpnn-k5-w64"

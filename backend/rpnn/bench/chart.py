@@ -2,11 +2,12 @@
 
 Per scene (default: samples/bench/*.json, rpnn.bench.scenes): a cached converged
 reference, then ladders of our path tracer, Cycles and the RPNN with every model (the
-paper's estimator), and the denoised rungs: Cycles + OpenImageDenoise (adaptive
+paper's estimator), the denoised rungs: Cycles + OpenImageDenoise (adaptive
 sampling off and on), our path tracer + OIDN and the default RPNN + OIDN
-(docs/denoise.md). Per metric the default model's converged error, the speed-ups at
-equal error and the time ratios against every baseline (`--resummarize` recomputes them
-from OUT/chart.csv). `--resolutions` renders several widths; `--optical-depth-sweep`
+(docs/denoise.md), and Auto (rpnn.auto; requests along the path tracer's ladder, its
+pilot timed with it). Per metric the default model's converged error, the speed-ups at
+equal error and the time ratios against every baseline; Auto's time over the fastest
+other method's at Auto's FLIP (`--resummarize` recomputes them from OUT/chart.csv). `--resolutions` renders several widths; `--optical-depth-sweep`
 adds one validation cloud at albedo 1.0 and density x1, x5, x20 with a bounce limit of
 SWEEP_MAX_BOUNCES, whose bias the summary bounds. Writes chart.csv, chart.json, chart.md
 and PNGs; docs/benchmarks.md.
@@ -25,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..auto import choose
 from ..process import set_threads
 from ..compare import hdr_flip, relmse
 from ..cycles.runner import render_with_cycles
@@ -53,6 +55,8 @@ CYCLES_MAX_BOUNCES = 1024  # Cycles' hard maximum of volume_bounces: it truncate
 FRAME_PIXELS = 1920 * 1080
 CYCLES_VARIANTS = {"Cycles": {}, "Cycles + OIDN": {"denoise": True},
                    "Cycles + OIDN, adaptive": {"denoise": True, "adaptive": True}}
+AUTO_LABELS = ("Auto", "Auto + OIDN")
+AUTO_TOLERANCE = 1.2  # the issue's target: Auto at most this much slower than the best method at equal FLIP
 
 
 def _ladder(text: str, option: str) -> list[int]:
@@ -281,6 +285,13 @@ def bench_chart(args: argparse.Namespace) -> None:
                 if stem == default and fallback_paths:
                     write_png(out / f"{name}_rpnn.png", to_srgb8(result.rgba[..., :3]))
                     write_exr(out / f"{name}_rpnn.exr", result.rgba, {"fallback": result.fallback})
+            for spp in pt_ladder:
+                seconds, image, choice = auto_rung(scene_file, scene, spp, max_bounces, models)
+                chosen = {"chosen": choice.chosen.method if choice.chosen.model is None
+                          else f"rpnn {choice.chosen.model.stem}", "chosen_samples": choice.chosen.samples}
+                record("Auto", "auto", spp, seconds, image, **chosen)
+                image, denoise_seconds = denoised(image, scene_file)
+                record("Auto + OIDN", "auto", spp, seconds + denoise_seconds, image, **chosen)
             _plot(rows, name, title, out / f"{name}.png")
             facts = {"title": title, "warnings": warnings, "reference_seconds": reference_seconds,
                      "pixels": scene_file.camera.width * scene_file.camera.height, "max_bounces": max_bounces}
@@ -291,6 +302,54 @@ def bench_chart(args: argparse.Namespace) -> None:
                 facts["cycles_truncation_bias"] = truncation_bias(scene_file, spp, CYCLES_MAX_BOUNCES)
             summary["scenes"].append(scene_entry(rows, name, default, args.reference_samples, facts))
     write_results(out, rows, summary)
+
+
+def auto_rung(scene_file: SceneFile, scene, spp: int, max_bounces: int, models: dict) -> tuple[float, np.ndarray, object]:
+    """One Auto rung, requesting the path tracer's noise at `spp`: its seconds (the pilot's
+    and the chosen render's), image and choice."""
+    started = time.perf_counter()
+    choice = choose(scene_file, scene, spp, max_bounces)
+    pilot_seconds = time.perf_counter() - started
+    chosen = choice.chosen
+    if chosen.method == "rpnn":
+        model = models.get(chosen.model.stem) or load_model(chosen.model)
+        result = render_rpnn(scene, model, chosen.samples, LADDER_SEED, explicit_bounces=chosen.explicit_bounces)
+    else:
+        result = render_path_traced(scene, chosen.samples, LADDER_SEED, max_bounces)
+    return pilot_seconds + result.seconds, result.rgba, choice
+
+
+def auto_against_best(rows: list[dict], scene: str) -> dict:
+    """Per Auto rung of `scene`: the fastest other method's time to reach Auto's FLIP (along
+    its ladder, as `_first_time_at`; a method whose ladder never gets there is slower than
+    its longest run and is left out) and Auto's time over it; the worst ratio and whether it
+    is within AUTO_TOLERANCE (Auto + OIDN likewise)."""
+    others: dict[str, list[dict]] = {}
+    for r in rows:
+        if r["scene"] == scene and r["label"] not in AUTO_LABELS:
+            others.setdefault(r["label"], []).append(r)
+    result = {}
+    for label in AUTO_LABELS:
+        rungs = []
+        for r in (r for r in rows if r["scene"] == scene and r["label"] == label):
+            best, best_seconds = None, math.inf
+            for other, series in others.items():
+                flips = np.array([x["flip"] for x in series])
+                if len(series) < 2 or flips.min() > r["flip"]:
+                    continue
+                seconds = _first_time_at(r["flip"], np.array([x["seconds"] for x in series]), flips)
+                if seconds < best_seconds:
+                    best, best_seconds = other, seconds
+            rungs.append({"spp": r["spp"], "chosen": r.get("chosen"), "chosen_samples": r.get("chosen_samples"),
+                          "seconds": r["seconds"], "flip": r["flip"], "best": best,
+                          "best_seconds": None if best is None else best_seconds,
+                          "ratio": None if best is None else r["seconds"] / best_seconds})
+        if rungs:
+            ratios = [g["ratio"] for g in rungs if g["ratio"] is not None]
+            worst = max(ratios, default=None)
+            result[label] = {"rungs": rungs, "worst_ratio": worst,
+                             "within_tolerance": worst is None or worst <= AUTO_TOLERANCE}
+    return result
 
 
 def cycles_rung(scene_file: SceneFile, exr: Path, spp: int, threads: int, denoise: bool = False,
@@ -356,6 +415,7 @@ def scene_entry(rows: list[dict], scene: str, default: str, reference_samples: i
     pt_rows, cycles_rows, rpnn_rows = series("path tracer"), series("Cycles"), series(f"RPNN {default}")
     labels = list(dict.fromkeys(r["label"] for r in rows if r["scene"] == scene))
     entry = {"scene": scene, "default_model": default, **facts, "reference_noise_relmse": noise}
+    entry["auto"] = auto_against_best(rows, scene)
     entry["lowest_error"] = {label: {m: min(r[m] for r in series(label)) for m in ("relmse", "flip")}
                              for label in labels}
     baselines = [label for label in BASELINES if label in labels]
@@ -441,7 +501,28 @@ def summary_table(summary: dict) -> str:
         cells = [f"{s['lowest_error'][label]['relmse']:.4f} / {s['lowest_error'][label]['flip']:.3f}"
                  if label in s["lowest_error"] else "—" for s in summary["scenes"]]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines + ratio_table(summary, ratio)) + "\n"
+    return "\n".join(lines + ratio_table(summary, ratio) + auto_table(summary)) + "\n"
+
+
+def auto_table(summary: dict) -> list[str]:
+    """Markdown lines: per scene Auto's choice along its requests, and its worst time over
+    the fastest other method's at equal FLIP."""
+    scenes = [s for s in summary["scenes"] if s.get("auto")]
+    if not scenes:
+        return []
+    lines = ["", f"Auto (requests: the path tracer's noise at the ladder's spp) against the fastest other method at "
+             f"Auto's FLIP: the worst ratio over the requests, and whether it is within {AUTO_TOLERANCE}x (the issue's "
+             "target); a request no other method's ladder reaches counts as within:", "",
+             "| scene | subject | choices (request spp: method, spp) | worst time / fastest other's | fastest other "
+             f"there | within {AUTO_TOLERANCE}× |", "|---|---|---|---:|---|---|"]
+    for s in scenes:
+        for label, a in s["auto"].items():
+            choices = ", ".join(f"{g['spp']}: {g['chosen']} {g['chosen_samples']}" for g in a["rungs"])
+            worst = next((g for g in a["rungs"] if g["ratio"] is not None and g["ratio"] == a["worst_ratio"]), None)
+            ratio, best = ("—", "—") if worst is None else (f"{worst['ratio']:.2f}", worst["best"])
+            lines.append(f"| {s['scene']} | {label} | {choices} | {ratio} | {best} | "
+                         f"{'yes' if a['within_tolerance'] else 'no'} |")
+    return lines
 
 
 def ratio_table(summary: dict, ratio) -> list[str]:
