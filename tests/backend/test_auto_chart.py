@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from rpnn.bench.chart import BUNDLED, auto_against_best
+from rpnn.bench.chart import BUNDLED, at_artist_baseline, auto_against_best
 from rpnn.cli import main
 from rpnn.neural.catalogue import MODELS
 
@@ -26,6 +26,16 @@ def test_auto_is_timed_against_the_fastest_other_method_at_its_flip():
     assert result["Auto"]["worst_ratio"] == pytest.approx(3.0) and not result["Auto"]["within_tolerance"]
     # No other ladder reaches FLIP 0.05: nothing was faster there.
     assert result["Auto + OIDN"]["rungs"][0]["best"] is None and result["Auto + OIDN"]["within_tolerance"]
+
+
+def test_every_method_is_timed_to_the_flip_of_cycles_oidn_at_16_spp():
+    cycles = [{"scene": "s", "label": "Cycles + OIDN", "spp": spp, "seconds": t, "flip": f}
+              for spp, t, f in ((4, 3.0, 0.05), (16, 5.0, 0.03))]
+    rows = cycles + _rows("RPNN x", [0.5, 1.0], [0.06, 0.03]) + _rows("path tracer", [1.0, 2.0], [0.2, 0.1])
+    result = at_artist_baseline(rows, "s")
+    assert result["flip"] == 0.03 and result["seconds"] == 5.0  # the 16-spp rung, not the 4-spp one
+    assert result["methods"]["RPNN x"]["speedup"] == pytest.approx(5.0)  # reaches 0.03 at 1 s
+    assert result["methods"]["path tracer"]["speedup"] is None  # never gets there
 
 
 @pytest.mark.bench

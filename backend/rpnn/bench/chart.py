@@ -57,6 +57,8 @@ CYCLES_VARIANTS = {"Cycles": {}, "Cycles + OIDN": {"denoise": True},
                    "Cycles + OIDN, adaptive": {"denoise": True, "adaptive": True}}
 AUTO_LABELS = ("Auto", "Auto + OIDN")
 AUTO_TOLERANCE = 1.2  # the issue's target: Auto at most this much slower than the best method at equal FLIP
+# The issue's artist baseline: every method's time to the FLIP of Cycles + OIDN at this many spp.
+ARTIST_BASELINE = ("Cycles + OIDN", 16)
 
 
 def _ladder(text: str, option: str) -> list[int]:
@@ -352,6 +354,27 @@ def auto_against_best(rows: list[dict], scene: str) -> dict:
     return result
 
 
+def at_artist_baseline(rows: list[dict], scene: str) -> dict | None:
+    """The FLIP of ARTIST_BASELINE on `scene`, and per other method its time to reach it
+    (first crossing along its ladder; None where its ladder never does) and the baseline's
+    time over it (the issue's target: >= 5 for the RPNN at 512^2, >= 300 mean free paths)."""
+    label, spp = ARTIST_BASELINE
+    base = next((r for r in rows if r["scene"] == scene and r["label"] == label and r["spp"] == spp), None)
+    if base is None:
+        return None
+    methods: dict[str, list[dict]] = {}
+    for r in rows:
+        if r["scene"] == scene and r["label"] != label:
+            methods.setdefault(r["label"], []).append(r)
+    reached = {}
+    for other, series in methods.items():
+        flips = np.array([x["flip"] for x in series])
+        seconds = None if len(series) < 2 or flips.min() > base["flip"] else \
+            _first_time_at(base["flip"], np.array([x["seconds"] for x in series]), flips)
+        reached[other] = {"seconds": seconds, "speedup": None if seconds is None else base["seconds"] / seconds}
+    return {"baseline": f"{label} {spp} spp", "flip": base["flip"], "seconds": base["seconds"], "methods": reached}
+
+
 def cycles_rung(scene_file: SceneFile, exr: Path, spp: int, threads: int, denoise: bool = False,
                 adaptive: bool = False) -> tuple[float, np.ndarray]:
     """One Cycles ladder rung (raw, or with the artist settings): its seconds and image."""
@@ -416,6 +439,7 @@ def scene_entry(rows: list[dict], scene: str, default: str, reference_samples: i
     labels = list(dict.fromkeys(r["label"] for r in rows if r["scene"] == scene))
     entry = {"scene": scene, "default_model": default, **facts, "reference_noise_relmse": noise}
     entry["auto"] = auto_against_best(rows, scene)
+    entry["at_artist_baseline"] = at_artist_baseline(rows, scene)
     entry["lowest_error"] = {label: {m: min(r[m] for r in series(label)) for m in ("relmse", "flip")}
                              for label in labels}
     baselines = [label for label in BASELINES if label in labels]
@@ -501,7 +525,24 @@ def summary_table(summary: dict) -> str:
         cells = [f"{s['lowest_error'][label]['relmse']:.4f} / {s['lowest_error'][label]['flip']:.3f}"
                  if label in s["lowest_error"] else "—" for s in summary["scenes"]]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines + ratio_table(summary, ratio) + auto_table(summary)) + "\n"
+    return "\n".join(lines + ratio_table(summary, ratio) + auto_table(summary) + artist_table(summary)) + "\n"
+
+
+def artist_table(summary: dict) -> list[str]:
+    """Markdown lines: per scene the FLIP of Cycles + OIDN at 16 spp and every method's
+    speed-up to reach it (n/r: its ladder never did)."""
+    scenes = [s for s in summary["scenes"] if s.get("at_artist_baseline")]
+    if not scenes:
+        return []
+    label, spp = ARTIST_BASELINE
+    lines = ["", f"At the FLIP of {label} at {spp} spp: its time over each method's time to reach that FLIP:", "",
+             "| scene | baseline FLIP (s) | speed-ups |", "|---|---|---|"]
+    for s in scenes:
+        a = s["at_artist_baseline"]
+        cells = ", ".join(f"{m} " + ("n/r" if v["speedup"] is None else f"{v['speedup']:.2g}x")
+                          for m, v in a["methods"].items())
+        lines.append(f"| {s['scene']} | {a['flip']:.4f} ({a['seconds']:.2f} s) | {cells} |")
+    return lines
 
 
 def auto_table(summary: dict) -> list[str]:
