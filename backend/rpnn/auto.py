@@ -79,9 +79,10 @@ class PathCounts:
         """Fraction of camera paths with more than `vertices` vertices."""
         return float(np.mean(self.vertices > vertices))
 
-    def path_seconds(self, limit: int) -> float:
-        """Predicted seconds of one path-traced camera path shading at most `limit` vertices."""
-        v = self.vertices_up_to(limit)
+    def path_seconds(self, limit: int, inside: bool = False) -> float:
+        """Predicted seconds of one path-traced camera path shading at most `limit` vertices
+        (`inside`: of a path that starts at a collision, as the RPNN's fallback paths do)."""
+        v = self.vertices_up_to(limit) / (max(self.coverage(), 1e-9) if inside else 1.0)
         return COST_PER_PATH + COST_PER_VERTEX * v + COST_PER_STEP * v * self.suns * self.shadow_steps
 
 
@@ -172,7 +173,7 @@ def count_paths(scene: RenderScene, max_bounces: int, seed: int = PILOT_SEED) ->
         if len(alive) == 0:
             break
         onward = np.zeros(len(alive), dtype=np.bool_)
-        new_points, new_dirs, throughput = np.zeros((len(alive), 3)), np.zeros((len(alive), 3)), np.zeros((len(alive), 3))
+        new_points, new_dirs, throughput = (np.zeros((len(alive), 3)) for _ in range(3))
         scatter_onward(values, majorants, rows, points[alive], dirs[alive], phases[:len(alive)],
                        alive.astype(np.int64), 1, seed, WALK_CAMERA_SAMPLES + step, onward, new_points, new_dirs,
                        throughput)
@@ -300,11 +301,13 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
     plan = plan_direct_samples(pilot, PILOT_SEED, direct_samples, bounces > 0)
     weights = sum(p.numel() for p in model.network.parameters())
     queries = counts.past(bounces) * counts.suns
-    per_sample = (plan.count * (COST_PER_PATH + COST_PER_VERTEX * counts.vertices_up_to(bounces + 1)
-                                + COST_PER_STEP * counts.vertices_up_to(bounces + 1) * counts.suns * counts.shadow_steps)
+    # Per pixel sample: the path-traced orders (cut after the explicit bounces), one more
+    # camera ray and the bounces to the query points, the queries, their fallback paths.
+    fallback_path = counts.path_seconds(int(model.domain.get("max_bounces", 256)), inside=True)
+    per_sample = (plan.count * counts.path_seconds(bounces + 1)
                   + COST_PER_PATH + COST_PER_VERTEX * queries * bounces
-                  + queries * query_seconds(model.descriptor.levels, weights)
-                  + queries * fallback * fallback_paths * counts.path_seconds(int(model.domain.get("max_bounces", 256))))
+                  + queries * (query_seconds(model.descriptor.levels, weights)
+                               + fallback * fallback_paths * fallback_path))
     pixels = scene.camera.width * scene.camera.height
     facts.update(rpnn_noise_per_sample=round(noise, 6), rpnn_known_relmse=round(floor, 6),
                  rpnn_known_brightness_bias=bias, rpnn_queries_per_sample=round(queries, 4),
@@ -437,6 +440,9 @@ def profile_rpnn(scene_path: Path, samples: int = 16, explicit_bounces: int = 1)
     scene = build_render_scene(scene_file)
     model, model_path, _ = load_for_scene(None, scene_file, scene)
     renderer.render_rpnn(scene, model, 1, 0, explicit_bounces=explicit_bounces)  # compiled and warm
+    point = count_points_inside(scene, 1).numpy()
+    renderer.estimate_inscattered(scene, point, point * 0 + [0.0, 0.0, 1.0], scene.media[0].phase[None], 1, seed=0,
+                                  relative_half_width=None, max_samples=1)  # the fallback's kernels too
     spent: dict[str, float] = {}
     calls: dict[str, int] = {}
 

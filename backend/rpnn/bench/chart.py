@@ -7,7 +7,8 @@ sampling off and on), our path tracer + OIDN and the default RPNN + OIDN
 (docs/denoise.md), and Auto (rpnn.auto; requests along the path tracer's ladder, its
 pilot timed with it). Per metric the default model's converged error, the speed-ups at
 equal error and the time ratios against every baseline; Auto's time over the fastest
-other method's at Auto's FLIP (`--resummarize` recomputes them from OUT/chart.csv). `--resolutions` renders several widths; `--optical-depth-sweep`
+other method's at Auto's FLIP (`--resummarize` recomputes them from OUT/chart.csv).
+`--resolutions` renders several widths; `--optical-depth-sweep`
 adds one validation cloud at albedo 1.0 and density x1, x5, x20 with a bounce limit of
 SWEEP_MAX_BOUNCES, whose bias the summary bounds. Writes chart.csv, chart.json, chart.md
 and PNGs; docs/benchmarks.md.
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..auto import choose
+from ..auto import AutoChoice, choose
 from ..process import set_threads
 from ..compare import hdr_flip, relmse
 from ..cycles.runner import render_with_cycles
@@ -38,7 +39,7 @@ from ..render import render_path_traced
 from ..neural.catalogue import MODELS, select_model
 from ..neural.domain import check_domain, cloud_size_mfp
 from ..neural.renderer import render_rpnn
-from ..scene.build import build_render_scene
+from ..scene.build import RenderScene, build_render_scene
 from ..scene.format import SceneFile, load_scene_file
 from .common import cached_reference, converged_rung, error_without_reference_noise, reference_noise, scene_copy
 from .rpnn import validation_scene
@@ -306,7 +307,8 @@ def bench_chart(args: argparse.Namespace) -> None:
     write_results(out, rows, summary)
 
 
-def auto_rung(scene_file: SceneFile, scene, spp: int, max_bounces: int, models: dict) -> tuple[float, np.ndarray, object]:
+def auto_rung(scene_file: SceneFile, scene: RenderScene, spp: int, max_bounces: int,
+              models: dict) -> tuple[float, np.ndarray, AutoChoice]:
     """One Auto rung, requesting the path tracer's noise at `spp`: its seconds (the pilot's
     and the chosen render's), image and choice."""
     started = time.perf_counter()
