@@ -129,7 +129,8 @@ def pilot_scene(scene: RenderScene, width: int = PILOT_WIDTH) -> RenderScene:
 
 def noise_per_sample(images: list[np.ndarray]) -> float:
     """relMSE of a one-sample image against the mean (the noise variance of one sample per
-    pixel, in relMSE's units), from independent one-sample images."""
+    pixel, in relMSE's units), from independent one-sample images. Low for heavy-tailed
+    estimators: few images rarely hold their rare bright paths (docs/benchmarks.md, "Auto")."""
     stack = np.stack([np.asarray(i, dtype=np.float64)[..., :3] for i in images])
     mean = stack.mean(axis=0)
     variance = stack.var(axis=0, ddof=1)
@@ -265,8 +266,8 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
     from .neural.renderer import render_rpnn
 
     path = Path(model_path) if model_path is not None else select_model(cloud_size_mfp(scene))
+    model = load_model(path, device=scene.media[0].values.device)  # a broken model file is an error, not a refusal
     try:
-        model = load_model(path, device=scene.media[0].values.device)
         check_domain(model, scene_file, scene)
     except RpnnError as exc:
         return Candidate("rpnn", model=path, refused=exc.problem), {}

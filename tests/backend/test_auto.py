@@ -94,3 +94,12 @@ def test_the_choice_is_reported_and_recorded_in_the_exr(tmp_path, capsys):
     assert len(events) == 1 and events[0]["reason"] == line["auto"]["reason"]
     with OpenEXR.File(str(out)) as exr:
         assert json.loads(exr.header()["rpnn_auto"]) == line["auto"]
+
+
+def test_a_broken_model_file_is_an_error_not_a_refusal(tmp_path, capsys):
+    path, _, _ = _scene(tmp_path, "medium", 16)
+    out = tmp_path / "auto.exr"
+    code = main(["render", str(path), "-o", str(out), "--method", "auto", "--model", str(tmp_path / "none.safetensors"),
+                 "--samples", "4", "--progress", "none"])
+    assert code == 2 and "none.safetensors" in capsys.readouterr().err
+    assert not out.exists()
