@@ -1,23 +1,40 @@
 """RPNN Clouds: render Blender volumes with the external RPNN backend.
 
 Blender-specific code only; the backend is a separate program reached through the
-scene file (docs/scene-format.md) and a subprocess, never imported.
+scene file (docs/scene-format.md) and a subprocess, never imported. The render engine
+class is here, its work in engine.py (as the Cycles add-on does it).
 """
 
 import bpy
 
-from . import operators, preferences, properties, ui
+from . import engine, operators, preferences, properties, ui
 
-_CLASSES = (*properties.CLASSES, *preferences.CLASSES, *operators.CLASSES, *ui.CLASSES)
+
+class RPNNRenderEngine(bpy.types.RenderEngine):
+    bl_idname = "RPNN"
+    bl_label = "RPNN Clouds"
+    bl_use_shading_nodes_custom = False  # Cycles' shader nodes: Principled Volume, Volume Scatter, ...
+    bl_use_eevee_viewport = True  # Material Preview shading draws with EEVEE
+
+    def render(self, depsgraph):
+        engine.render(self, depsgraph)
+
+    def update_render_passes(self, scene=None, renderlayer=None):
+        engine.update_render_passes(self, scene, renderlayer)
+
+
+_CLASSES = (*properties.CLASSES, *preferences.CLASSES, *operators.CLASSES, *ui.CLASSES, RPNNRenderEngine)
 
 
 def register() -> None:
     for cls in _CLASSES:
         bpy.utils.register_class(cls)
     properties.register()
+    ui.register()
 
 
 def unregister() -> None:
+    ui.unregister()
     properties.unregister()
     for cls in reversed(_CLASSES):
         bpy.utils.unregister_class(cls)

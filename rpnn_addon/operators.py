@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import tempfile
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -19,59 +18,25 @@ import bpy
 
 from .backend import BackendError, BackendProcess, error_message
 from .compositor import load_image, restore_compositor, show_in_compositor, show_in_image_editors
-from .export import ExportError, export_scene
+from .engine import BackendJob, backend_job, check_writable, run_backend, work_folder
+from .export import ExportError
 from .preferences import configured_backend
+from .properties import METHODS
 
-BACKEND_METHOD = {"RPNN": "rpnn", "PATH_TRACE": "path_trace"}
-IMAGE_NAME = {"RPNN": "RPNN Render", "PATH_TRACE": "RPNN Path Trace"}
-
-
-def _work_folder(scene: bpy.types.Scene) -> Path:
-    base = bpy.path.abspath(scene.rpnn.output_dir) if scene.rpnn.output_dir else (
-        bpy.app.tempdir or tempfile.gettempdir())
-    folder = Path(base) / "rpnn" / bpy.path.clean_name(scene.name)
-    folder.mkdir(parents=True, exist_ok=True)
-    return folder
-
-
-def _check_writable(path: Path) -> None:
-    if path.is_dir():
-        raise BackendError(f"the output path '{path}' is a folder: give a file path such as {path / 'render.exr'}")
-    if not path.parent.is_dir():
-        raise BackendError(f"the output folder '{path.parent}' does not exist: create it or choose another file")
-    probe = path.parent / f".rpnn-write-test-{time.monotonic_ns()}"
-    try:
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise BackendError(f"cannot write to '{path.parent}' ({exc.strerror}): choose a writable output file") from exc
+IMAGE_NAME = {"AUTO": "RPNN Render", "RPNN": "RPNN Render", "PATH_TRACE": "RPNN Path Trace"}
 
 
 class _BackendRender:
-    """Shared set-up of a render: export, command line, and what to do with the result."""
+    """A render into a file shown in the compositor; the export, command line and
+    backend run are the render engine's (engine.py)."""
 
-    def prepare(self, context: bpy.types.Context) -> list[str]:
-        scene = context.scene
-        settings = scene.rpnn
-        samples = self.samples if self.samples > 0 else settings.samples
-        folder = _work_folder(scene)
+    def prepare(self, context: bpy.types.Context) -> BackendJob:
         self.output = Path(bpy.path.abspath(self.filepath)) if self.filepath else (
-            folder / f"render_{self.method.lower()}.exr")
-        _check_writable(self.output)
-        result = export_scene(context, folder / "export", BACKEND_METHOD[self.method], samples, settings.seed,
-                              settings.max_bounces)
-        for warning in result.warnings:
+            work_folder(context.scene) / f"render_{self.method.lower()}.exr")
+        job = backend_job(context, context.evaluated_depsgraph_get(), self.method, self.samples, self.output)
+        for warning in job.warnings:
             self.report({"WARNING"}, warning)
-        command = [*configured_backend(context), "render", str(result.scene_path), "-o", str(self.output),
-                   "--method", BACKEND_METHOD[self.method], "--samples", str(samples), "--progress", "lines"]
-        if settings.denoise:
-            command += ["--denoise", "oidn"]
-        if self.method == "RPNN":
-            bounces = "auto" if settings.explicit_bounces_auto else str(settings.explicit_bounces)
-            command += ["--explicit-bounces", bounces]
-            if settings.model:
-                command += ["--model", bpy.path.abspath(settings.model)]
-        return command
+        return job
 
     def finish(self, context: bpy.types.Context) -> None:
         image = load_image(self.output, IMAGE_NAME[self.method])
@@ -89,8 +54,7 @@ class RPNN_OT_render(_BackendRender, bpy.types.Operator):
     bl_idname = "rpnn.render"
     bl_label = "Render RPNN"
 
-    method: bpy.props.EnumProperty(name="Method", items=[("RPNN", "RPNN", ""), ("PATH_TRACE", "Path Trace", "")],
-                                   default="RPNN")
+    method: bpy.props.EnumProperty(name="Method", items=METHODS, default="RPNN")
     samples: bpy.props.IntProperty(name="Samples", default=0, min=0,
                                    description="Samples per pixel (0: the scene's RPNN setting)")
     filepath: bpy.props.StringProperty(name="File Path", subtype="FILE_PATH",
@@ -100,17 +64,16 @@ class RPNN_OT_render(_BackendRender, bpy.types.Operator):
     _timer = None
 
     def execute(self, context):
+        printed = -1.0
+
+        def show(progress) -> None:
+            nonlocal printed
+            if progress.fraction >= printed + 0.1:
+                printed = progress.fraction
+                print(f"RPNN: {progress.stage} {100 * printed:.0f}%", flush=True)
+
         try:
-            command = self.prepare(context)
-            process = BackendProcess(command)
-            printed = -1.0
-            while process.poll() is None:
-                time.sleep(0.1)
-                if process.progress.fraction >= printed + 0.1:
-                    printed = process.progress.fraction
-                    print(f"RPNN: {process.progress.stage} {100 * printed:.0f}%", flush=True)
-            if process.wait() != 0:
-                raise BackendError(process.error_message())
+            run_backend(self.prepare(context), lambda: False, show)
             self.finish(context)
         except (BackendError, ExportError) as exc:
             self.report({"ERROR"}, str(exc))
@@ -121,7 +84,7 @@ class RPNN_OT_render(_BackendRender, bpy.types.Operator):
         if bpy.app.background:
             return self.execute(context)
         try:
-            self._process = BackendProcess(self.prepare(context))
+            self._process = BackendProcess(self.prepare(context).command)
         except (BackendError, ExportError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
@@ -211,9 +174,9 @@ class RPNN_OT_render_cycles_reference(bpy.types.Operator):
     def execute(self, context):
         scene = context.scene
         settings = scene.rpnn
-        path = Path(bpy.path.abspath(self.filepath)) if self.filepath else _work_folder(scene) / "cycles_reference.exr"
+        path = Path(bpy.path.abspath(self.filepath)) if self.filepath else work_folder(scene) / "cycles_reference.exr"
         try:
-            _check_writable(path)
+            check_writable(path)
         except BackendError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}

@@ -4,12 +4,13 @@ import bpy
 
 from .scene_schema import DEFAULT_MAX_BOUNCES
 
-METHODS = [("RPNN", "RPNN", "Radiance-predicting neural network (fast)"),
+METHODS = [("AUTO", "Auto", "The backend picks the RPNN or the path tracer, whichever reaches the quality sooner"),
+           ("RPNN", "RPNN", "Radiance-predicting neural network (fast)"),
            ("PATH_TRACE", "Path Trace", "The backend's reference volume path tracer")]
 
 
 class RPNNSceneSettings(bpy.types.PropertyGroup):
-    method: bpy.props.EnumProperty(name="Method", items=METHODS, default="RPNN")
+    method: bpy.props.EnumProperty(name="Method", items=METHODS, default="AUTO")
     samples: bpy.props.IntProperty(name="Samples", default=16, min=1, soft_max=4096,
                                    description="Samples per pixel")
     max_bounces: bpy.props.IntProperty(name="Max Bounces", default=DEFAULT_MAX_BOUNCES, min=0, soft_max=4096,
@@ -23,6 +24,9 @@ class RPNNSceneSettings(bpy.types.PropertyGroup):
                     "counts; 1: closer to the path-traced result at 128 samples and more (less of the network's "
                     "bias), noisier below")
     seed: bpy.props.IntProperty(name="Seed", default=0, min=0)
+    use_animated_seed: bpy.props.BoolProperty(
+        name="Animated Seed", default=False,
+        description="Add the frame number to the seed: independent noise per frame (as Cycles' Animated Seed)")
     denoise: bpy.props.BoolProperty(
         name="Denoise", default=False,
         description="Denoise the backend's render with Open Image Denoise (albedo guide), as Cycles' denoiser "

@@ -1,6 +1,11 @@
-"""Panels: Render Properties and the 3D viewport sidebar show the same controls."""
+"""Panels: Render Properties and the 3D viewport sidebar show the same controls; with
+the RPNN engine, Blender's material, world and light panels that Cycles has as well."""
 
 import bpy
+
+ENGINE = "RPNN"
+# Property contexts whose Cycles panels edit what RPNN renders (materials, world, lights, volumes).
+SHARED_CONTEXTS = {"material", "world", "data"}
 
 
 def draw_rpnn_panel(layout: bpy.types.UILayout, context: bpy.types.Context) -> None:
@@ -11,7 +16,8 @@ def draw_rpnn_panel(layout: bpy.types.UILayout, context: bpy.types.Context) -> N
     layout.prop(settings, "samples")
     layout.prop(settings, "max_bounces")
     layout.prop(settings, "denoise")
-    if settings.method == "RPNN":
+    layout.prop(settings, "use_animated_seed")
+    if settings.method != "PATH_TRACE":
         row = layout.row(align=True)
         count = row.row(align=True)
         count.enabled = not settings.explicit_bounces_auto
@@ -20,9 +26,12 @@ def draw_rpnn_panel(layout: bpy.types.UILayout, context: bpy.types.Context) -> N
         layout.prop(settings, "model")
     layout.prop(settings, "output_dir")
     col = layout.column(align=True)
-    render = col.operator("rpnn.render", text="Render RPNN" if settings.method == "RPNN" else "Render Path Traced",
-                          icon="RENDER_STILL")
-    render.method = settings.method
+    if context.engine == ENGINE:
+        col.label(text="F12 renders the frame, Ctrl+F12 the animation", icon="INFO")
+    else:
+        render = col.operator("rpnn.render", text="Render Path Traced" if settings.method == "PATH_TRACE" else
+                              "Render RPNN", icon="RENDER_STILL")
+        render.method = settings.method
     col.separator()
     row = col.row(align=True)
     row.prop(settings, "reference_samples", text="Reference")
@@ -55,3 +64,34 @@ class RPNN_PT_viewport(_RPNNPanel, bpy.types.Panel):
 
 
 CLASSES = (RPNN_PT_render, RPNN_PT_viewport)
+
+
+def _subclasses(cls: type):
+    for sub in cls.__subclasses__():
+        yield sub
+        yield from _subclasses(sub)
+
+
+def _cycles_panels() -> list[type]:
+    return [panel for panel in set(_subclasses(bpy.types.Panel))
+            if "CYCLES" in getattr(panel, "COMPAT_ENGINES", ()) and getattr(panel, "bl_context", "") in SHARED_CONTEXTS]
+
+
+_ADDED_TO: list[tuple[type, object]] = []  # (panel, its own COMPAT_ENGINES before, or None when inherited)
+
+
+def register() -> None:
+    """Show the shared Cycles panels for RPNN. A panel that inherits COMPAT_ENGINES gets
+    its own copy: Cycles' panels share one set, which also enables its render panels."""
+    for panel in _cycles_panels():
+        _ADDED_TO.append((panel, panel.__dict__.get("COMPAT_ENGINES")))
+        panel.COMPAT_ENGINES = set(panel.COMPAT_ENGINES) | {ENGINE}
+
+
+def unregister() -> None:
+    for panel, own in reversed(_ADDED_TO):
+        if own is None:
+            del panel.COMPAT_ENGINES
+        else:
+            panel.COMPAT_ENGINES = own
+    _ADDED_TO.clear()

@@ -104,7 +104,7 @@ def render_command(args: argparse.Namespace) -> None:
 
             rgba, denoised = denoise_scene_render(result.rgba, scene_file)
         with write_errors(paths):
-            write_exr(temps[0], rgba, None if result.fallback is None else {"fallback": result.fallback},
+            write_exr(temps[0], rgba, result.extra_channels(),
                       {"rpnn_denoise": json.dumps(denoised or {"denoiser": "off"})}, atomic=False)
             if args.preview is not None:
                 write_png(temps[1], to_srgb8(rgba[..., :3]), atomic=False)

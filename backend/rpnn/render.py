@@ -24,6 +24,15 @@ class RenderResult:
     paths: int  # camera paths traced
     fallback: np.ndarray | None = None  # RPNN only: (H, W) fraction of network samples path-traced instead
     fallback_fraction: float = 0.0  # RPNN only: of the network samples that hit a volume, the fraction path-traced
+    parts: dict[str, np.ndarray] | None = None  # RPNN only: (H, W, 3) float32 parts whose sum is rgba's RGB
+
+    def extra_channels(self) -> dict[str, np.ndarray]:
+        """The EXR channels beside RGBA: 'fallback' and each part's '<part>_R/_G/_B' (no layer
+        prefix: see image_io.write_exr)."""
+        channels = {} if self.fallback is None else {"fallback": self.fallback}
+        for name, rgb in (self.parts or {}).items():
+            channels.update({f"{name}_{c}": rgb[..., i] for i, c in enumerate("RGB")})
+        return channels
 
 
 def render_path_traced(scene: RenderScene, samples: int, seed: int, max_bounces: int,

@@ -113,9 +113,11 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
             progress(s + 1, samples)
     seconds = time.perf_counter() - started
     rgba = path_traced / (samples * plan.count)
+    # direct: the path-traced orders 1..explicit_bounces + 1 and the sky; multiple: the network's L_i (or its fallback)
+    parts = {"direct": rgba[..., :3].astype(np.float32), "multiple": (predicted_sum / samples).astype(np.float32)}
     rgba[..., :3] += predicted_sum / samples
     return RenderResult(rgba.astype(np.float32), seconds, samples * plan.count * h * w,
-                        fallback=(fell_back / samples).astype(np.float32),
+                        fallback=(fell_back / samples).astype(np.float32), parts=parts,
                         fallback_fraction=float(fell_back.sum()) / network_samples if network_samples else 0.0)
 
 
