@@ -2,8 +2,11 @@
 
     blender --background scene.blend --python samples/render_rpnn.py -- --method rpnn --samples 16 --output out.exr
     python samples/render_rpnn.py --blend scene.blend --method path_trace --samples 16 --output out.exr
+    python samples/render_rpnn.py --blend scene.blend --animation
 
-The second form uses the `bpy` wheel. The add-on is used as installed; if it is not
+The second form uses the `bpy` wheel. --animation renders the scene's frame range with
+the RPNN render engine into its own output settings (what `blender -b scene.blend -a`
+does with the extension installed) and prints the seconds per frame. The add-on is used as installed; if it is not
 installed, it is loaded from this repository. The backend command comes from the
 add-on preferences or $RPNN_BACKEND. Exit status 1 with the operator's message on
 failure.
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 import bpy
@@ -30,7 +34,9 @@ def _arguments() -> argparse.Namespace:
     parser.add_argument("--explicit-bounces",
                         help="RPNN: scatterings path-traced before the network, or auto (default: the scene's "
                              "setting)")
-    parser.add_argument("--output", type=Path, required=True, help="the EXR to write")
+    parser.add_argument("--output", type=Path, help="the EXR to write (required without --animation)")
+    parser.add_argument("--animation", action="store_true",
+                        help="render the frame range with the RPNN engine and the scene's own settings and output")
     parser.add_argument("--preview", type=Path, help="also save a PNG with the scene's view transform")
     return parser.parse_args(argv)
 
@@ -44,6 +50,23 @@ def _ensure_addon() -> None:
     rpnn_addon.register()
 
 
+def _render_animation() -> int:
+    scene = bpy.context.scene
+    scene.render.engine = "RPNN"
+    times: dict[str, list[float]] = {"pre": [], "post": []}
+    bpy.app.handlers.render_pre.append(lambda *_: times["pre"].append(time.perf_counter()))
+    bpy.app.handlers.render_post.append(lambda *_: times["post"].append(time.perf_counter()))
+    try:
+        bpy.ops.render.render(animation=True)
+    except RuntimeError as exc:
+        print(f"render_rpnn: error: {str(exc).strip()}", file=sys.stderr)
+        return 1
+    seconds = [post - pre for pre, post in zip(times["pre"], times["post"])]
+    print(f"render_rpnn: {len(seconds)} frames, {sum(seconds) / max(len(seconds), 1):.2f} s per frame "
+          f"(min {min(seconds, default=0):.2f}, max {max(seconds, default=0):.2f})")
+    return 0
+
+
 def main() -> int:
     args = _arguments()
     if args.blend is not None:
@@ -52,6 +75,11 @@ def main() -> int:
             return 1
         bpy.ops.wm.open_mainfile(filepath=str(args.blend))
     _ensure_addon()
+    if args.animation:
+        return _render_animation()
+    if args.output is None:
+        print("render_rpnn: error: give --output (the EXR to write) or --animation", file=sys.stderr)
+        return 1
     if args.explicit_bounces is not None:
         settings = bpy.context.scene.rpnn
         settings.explicit_bounces_auto = args.explicit_bounces == "auto"

@@ -242,6 +242,9 @@ def _parser() -> argparse.ArgumentParser:
     flicker.add_argument("--resolution", type=_positive_int, help="override the image width")
     flicker.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1)
     flicker.add_argument("--out", type=Path, default=Path("bench-out/flicker"))
+    flicker.add_argument("--frames-from", type=Path, nargs="+", metavar="FOLDER",
+                         help="instead: the temporal noise of each folder's EXR frames (rendered elsewhere, e.g. "
+                              "by Blender's RPNN engine)")
     return parser
 
 

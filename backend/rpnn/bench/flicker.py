@@ -1,7 +1,8 @@
 """`rpnn bench flicker`: frame-to-frame stability of the RPNN against path tracing at equal time.
 
 A moving sun, then an orbiting camera, a new seed per frame; the path tracer gets the
-samples that take the RPNN's time. Temporal noise is mean(D_t^2 / (6 (M_t^2 + 0.01)))
+samples that take the RPNN's time. With --frames-from, the temporal noise of EXR
+sequences rendered elsewhere (e.g. by Blender through the RPNN render engine). Temporal noise is mean(D_t^2 / (6 (M_t^2 + 0.01)))
 with D_t = I_(t-1) - 2 I_t + I_(t+1) (6 s^2 in expectation for per-frame noise of
 variance s^2, near zero for a smooth motion) and M_t the three frames' mean.
 """
@@ -57,9 +58,32 @@ def temporal_noise(frames: np.ndarray) -> float:
     return float(np.mean(second ** 2 / (6.0 * (mean ** 2 + RELMSE_EPSILON))))
 
 
+def rendered_sequences_noise(folders: list[Path], out: Path) -> dict[str, dict]:
+    """Temporal noise of each folder's EXR frames (in file-name order); writes flicker.json."""
+    from ..errors import RpnnError
+    from ..image_io import read_exr
+
+    summary = {}
+    for folder in folders:
+        paths = sorted(folder.glob("*.exr"))
+        if len(paths) < 3:
+            raise RpnnError(f"'{folder}' holds {len(paths)} EXR frames", "render at least 3 frames into it")
+        frames = np.stack([read_exr(path) for path in paths])
+        summary[str(folder)] = {"frames": len(paths), "temporal_noise": temporal_noise(frames),
+                                "mean": float(frames[..., :3].mean())}
+        print(f"  {folder}: {len(paths)} frames, temporal noise {summary[str(folder)]['temporal_noise']:.3g}",
+              flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "flicker.json").write_text(json.dumps({"sequences": summary}, indent=2) + "\n")
+    return summary
+
+
 def bench_flicker(args: argparse.Namespace) -> None:
-    set_threads(args.threads)
     out = args.out
+    if args.frames_from:
+        rendered_sequences_noise(args.frames_from, out)
+        return
+    set_threads(args.threads)
     out.mkdir(parents=True, exist_ok=True)
     scene_path = args.scene or BUNDLED / "medium.json"
     rows: list[dict] = []
