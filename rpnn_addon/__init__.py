@@ -26,14 +26,28 @@ class RPNNRenderEngine(bpy.types.RenderEngine):
 _CLASSES = (*properties.CLASSES, *preferences.CLASSES, *operators.CLASSES, *ui.CLASSES, RPNNRenderEngine)
 
 
+@bpy.app.handlers.persistent
+def _render_job_ended(*_args) -> None:
+    engine.close_server()
+
+
+_JOB_END_HANDLERS = (bpy.app.handlers.render_complete, bpy.app.handlers.render_cancel)
+
+
 def register() -> None:
     for cls in _CLASSES:
         bpy.utils.register_class(cls)
     properties.register()
     ui.register()
+    for handlers in _JOB_END_HANDLERS:
+        handlers.append(_render_job_ended)
 
 
 def unregister() -> None:
+    for handlers in _JOB_END_HANDLERS:
+        if _render_job_ended in handlers:
+            handlers.remove(_render_job_ended)
+    engine.close_server()
     ui.unregister()
     properties.unregister()
     for cls in reversed(_CLASSES):

@@ -54,13 +54,14 @@ class Progress:
 class BackendProcess:
     """One running backend command."""
 
-    def __init__(self, command: list[str]) -> None:
+    def __init__(self, command: list[str], requests: bool = False) -> None:
+        """`requests`: the process reads requests on its stdin (`rpnn serve`)."""
         self.command = command
         self.progress = Progress()
         self._log: list[str] = []
         try:
             self._proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                          stdin=subprocess.DEVNULL)
+                                          stdin=subprocess.PIPE if requests else subprocess.DEVNULL)
         except OSError as exc:
             raise BackendError(f"could not start the RPNN backend '{command[0]}': {exc}") from exc
         self._stdout: list[str] = []
@@ -110,6 +111,45 @@ class BackendProcess:
     def error_message(self) -> str:
         """The backend's own error message, or the tail of what it printed."""
         return error_message(self._log, self._proc.returncode)
+
+
+class BackendServer(BackendProcess):
+    """`rpnn serve`: one backend process rendering request after request (frames), so
+    Python, torch and the kernel cache load once."""
+
+    def __init__(self, backend: list[str]) -> None:
+        super().__init__([*backend, "serve"], requests=True)
+        self.backend = backend
+
+    def submit(self, render_arguments: list[str]) -> None:
+        """Start a render (the arguments of `rpnn render`); see reply()."""
+        self._stdout.clear()
+        self._log.clear()
+        self.progress = Progress()
+        try:
+            self._proc.stdin.write(json.dumps(render_arguments) + "\n")
+            self._proc.stdin.flush()
+        except OSError as exc:
+            raise BackendError(f"the RPNN backend stopped taking renders ({exc}): {self.error_message()}") from exc
+
+    def reply(self) -> dict | None:
+        """The current render's answer once it has come: its summary, or {"error": message}."""
+        for line in self.stdout:
+            if line.startswith("{"):
+                try:
+                    return json.loads(line)
+                except ValueError:
+                    pass
+        return None
+
+    def close(self) -> None:
+        """End the process after its current render (stdin closed); killed if it lingers."""
+        if self._proc.poll() is None:
+            try:
+                self._proc.stdin.close()
+                self._proc.wait(timeout=10)
+            except (OSError, subprocess.TimeoutExpired):
+                self.cancel()
 
 
 def error_message(lines: list[str], code: int | None) -> str:

@@ -1,8 +1,9 @@
 """The RPNN render engine and the one code path it shares with `bpy.ops.rpnn.render`.
 
-A frame: export the scene as the depsgraph evaluated it, run the backend as a separate
-process (JSON progress lines; a cancel ends it, and it writes nothing then), and copy
-the EXR's channels into the Render Result's passes.
+A frame: export the scene as the depsgraph evaluated it, have the backend render it in a
+separate process (`rpnn serve`, kept for the next frames; JSON progress lines; a cancel
+ends it, and it writes nothing then), and copy the EXR's channels into the Render
+Result's passes.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import Callable
 import bpy
 import numpy as np
 
-from .backend import BackendError, BackendProcess, Progress
+from .backend import BackendError, BackendProcess, BackendServer, Progress
 from .export import ExportError, export_scene
 from .preferences import configured_backend
 
@@ -89,9 +90,14 @@ class _EvaluatedContext:
 
 @dataclass
 class BackendJob:
-    command: list[str]
+    backend: list[str]  # the backend's command
+    arguments: list[str]  # of `rpnn render`
     output: Path
     warnings: list[str]
+
+    @property
+    def command(self) -> list[str]:
+        return [*self.backend, "render", *self.arguments]
 
 
 def backend_job(context: bpy.types.Context, depsgraph: bpy.types.Depsgraph, method: str, samples: int,
@@ -105,8 +111,8 @@ def backend_job(context: bpy.types.Context, depsgraph: bpy.types.Depsgraph, meth
     seed = settings.seed + (scene.frame_current if settings.use_animated_seed else 0)
     result = export_scene(_EvaluatedContext(depsgraph), work_folder(scene) / "export", BACKEND_METHOD[method],
                           samples, seed, settings.max_bounces)
-    command = [*configured_backend(context), "render", str(result.scene_path), "-o", str(output),
-               "--method", BACKEND_METHOD[method], "--samples", str(samples), "--progress", "lines"]
+    command = [str(result.scene_path), "-o", str(output), "--method", BACKEND_METHOD[method],
+               "--samples", str(samples), "--progress", "lines"]
     if settings.denoise:
         command += ["--denoise", "oidn"]
     if method != "PATH_TRACE":
@@ -114,7 +120,7 @@ def backend_job(context: bpy.types.Context, depsgraph: bpy.types.Depsgraph, meth
         command += ["--explicit-bounces", bounces]
         if settings.model:
             command += ["--model", bpy.path.abspath(settings.model)]
-    return BackendJob(command, output, result.warnings)
+    return BackendJob(configured_backend(context), command, output, result.warnings)
 
 
 def run_backend(job: BackendJob, cancelled: Callable[[], bool], progress: Callable[[Progress], None]) -> bool:
@@ -133,6 +139,46 @@ def run_backend(job: BackendJob, cancelled: Callable[[], bool], progress: Callab
         raise
     if process.wait() != 0:
         raise BackendError(process.error_message())
+    return True
+
+
+# The engine's backend, kept from frame to frame of a render job (ended on render_complete / render_cancel):
+# one process per frame spends most of a small frame's time starting (docs/blender.md).
+_server: BackendServer | None = None
+
+
+def close_server(*_args) -> None:
+    global _server
+    if _server is not None:
+        _server.close()
+        _server = None
+
+
+def run_frame(job: BackendJob, cancelled: Callable[[], bool], progress: Callable[[Progress], None]) -> bool:
+    """run_backend through the kept backend process (started if there is none)."""
+    global _server
+    if _server is None or _server.poll() is not None or _server.backend != job.backend:
+        close_server()
+        _server = BackendServer(job.backend)
+    server = _server
+    try:
+        server.submit(job.arguments)
+        while (reply := server.reply()) is None:
+            if server.poll() is not None:
+                _server = None
+                raise BackendError(server.error_message())
+            if cancelled():
+                server.cancel()
+                _server = None
+                return False
+            progress(server.progress)
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        server.cancel()
+        _server = None
+        raise
+    if "error" in reply:
+        raise BackendError(reply["error"])
     return True
 
 
@@ -195,7 +241,7 @@ def render(engine: bpy.types.RenderEngine, depsgraph: bpy.types.Depsgraph) -> No
                                     f"{100 * progress.fraction:.0f}%")
 
     try:
-        if not run_backend(job, lambda: cancel_requested(engine), show):
+        if not run_frame(job, lambda: cancel_requested(engine), show):
             engine.report({"WARNING"}, "RPNN: render cancelled")
             return
         channels = read_exr_channels(job.output)

@@ -15,6 +15,7 @@ failure.
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -62,8 +63,9 @@ def _render_animation() -> int:
         print(f"render_rpnn: error: {str(exc).strip()}", file=sys.stderr)
         return 1
     seconds = [post - pre for pre, post in zip(times["pre"], times["post"])]
-    print(f"render_rpnn: {len(seconds)} frames, {sum(seconds) / max(len(seconds), 1):.2f} s per frame "
-          f"(min {min(seconds, default=0):.2f}, max {max(seconds, default=0):.2f})")
+    if seconds:
+        print(f"render_rpnn: {len(seconds)} frames, seconds per frame: median {statistics.median(seconds):.2f}, "
+              f"min {min(seconds):.2f}, max {max(seconds):.2f}")
     return 0
 
 

@@ -120,6 +120,11 @@ def _parser() -> argparse.ArgumentParser:
                         help="denoise the image with Open Image Denoise (HDR, albedo guide; alpha as rendered) "
                              "before writing it; recorded in the EXR header and the JSON line (see docs/denoise.md)")
 
+    sub.add_parser("serve", help="render `rpnn render` requests read from stdin in one process",
+                   description="Read one JSON list of `rpnn render` arguments per line from stdin, render each, "
+                               "and answer each with one JSON line on stdout (the render's summary, or "
+                               "{\"error\": ...}). For the Blender render engine: torch and the kernels load once "
+                               "for all frames. Ends when stdin closes.")
     compare = sub.add_parser("compare", help="error metrics of an image against a reference",
                              description="relMSE (eps 0.01), mean HDR-FLIP and mean ratio of TEST against REFERENCE.")
     compare.add_argument("test", type=Path)
@@ -256,12 +261,16 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     if hasattr(sys.stderr, "reconfigure"):  # a message quoting undecodable input still prints
         sys.stderr.reconfigure(errors="backslashreplace")
-    if args.command in ("render", "bench"):
+    if args.command in ("render", "bench", "serve"):
         tune_for_rendering()  # before the command imports torch
     try:
         if args.command == "render":
             from .commands import render_command
             render_command(args)
+        elif args.command == "serve":
+            from .commands import render_command
+            from .serve import serve
+            serve(_parser(), render_command)
         elif args.command == "compare":
             from .commands import compare_command
             compare_command(args)

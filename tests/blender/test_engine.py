@@ -161,13 +161,19 @@ import numpy as np
 from rpnn.image_io import write_exr
 if "--version" in sys.argv:
     print("rpnn 0.0-fake"); sys.exit(0)
-scene, out = Path(sys.argv[2]), Path(sys.argv[sys.argv.index("-o") + 1])
-data = json.loads(scene.read_text())
-copies = Path(sys.argv[0]).parent / "scenes"
+here = Path(sys.argv[0]).parent
+with open(here / "starts", "a") as starts:
+    starts.write(" ".join(sys.argv[1:]) + "\\n")
+copies = here / "scenes"
 copies.mkdir(exist_ok=True)
-shutil.copy(scene, copies / f"scene_{len(list(copies.iterdir())):02d}.json")
-width, height = data["camera"]["resolution"]
-write_exr(out, np.ones((height, width, 4), np.float32))
+for line in sys.stdin:  # `rpnn serve`: one request per line, one JSON reply each
+    argv = json.loads(line)
+    scene, out = Path(argv[0]), Path(argv[argv.index("-o") + 1])
+    data = json.loads(scene.read_text())
+    shutil.copy(scene, copies / f"scene_{len(list(copies.iterdir())):02d}.json")
+    width, height = data["camera"]["resolution"]
+    write_exr(out, np.ones((height, width, 4), np.float32))
+    print(json.dumps({"output": str(out)}), flush=True)
 """
 
 
@@ -196,6 +202,7 @@ def test_animated_camera_sun_and_world_reach_each_frames_export(tmp_path):
     assert result["status"][0] == ["FINISHED"], result
     scenes = [json.loads(p.read_text()) for p in sorted((tmp_path / "scenes").glob("scene_*.json"))]
     assert len(scenes) == 3
+    assert (tmp_path / "starts").read_text().splitlines() == ["serve"]  # one backend process for all frames
     camera_x = [s["camera"]["camera_to_world"][0][3] for s in scenes]
     sky = [s["sky"]["radiance"][0] for s in scenes]
     sun_z = [s["suns"][0]["direction"][2] for s in scenes]
