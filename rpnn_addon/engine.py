@@ -111,16 +111,16 @@ def backend_job(context: bpy.types.Context, depsgraph: bpy.types.Depsgraph, meth
     seed = settings.seed + (scene.frame_current if settings.use_animated_seed else 0)
     result = export_scene(_EvaluatedContext(depsgraph), work_folder(scene) / "export", BACKEND_METHOD[method],
                           samples, seed, settings.max_bounces)
-    command = [str(result.scene_path), "-o", str(output), "--method", BACKEND_METHOD[method],
-               "--samples", str(samples), "--progress", "lines"]
+    arguments = [str(result.scene_path), "-o", str(output), "--method", BACKEND_METHOD[method],
+                 "--samples", str(samples), "--progress", "lines"]
     if settings.denoise:
-        command += ["--denoise", "oidn"]
+        arguments += ["--denoise", "oidn"]
     if method != "PATH_TRACE":
         bounces = "auto" if settings.explicit_bounces_auto else str(settings.explicit_bounces)
-        command += ["--explicit-bounces", bounces]
+        arguments += ["--explicit-bounces", bounces]
         if settings.model:
-            command += ["--model", bpy.path.abspath(settings.model)]
-    return BackendJob(configured_backend(context), command, output, result.warnings)
+            arguments += ["--model", bpy.path.abspath(settings.model)]
+    return BackendJob(configured_backend(context), arguments, output, result.warnings)
 
 
 def run_backend(job: BackendJob, cancelled: Callable[[], bool], progress: Callable[[Progress], None]) -> bool:
@@ -222,6 +222,12 @@ def cancel_requested(engine: bpy.types.RenderEngine) -> bool:
     return engine.test_break()
 
 
+def _fail(engine: bpy.types.RenderEngine, message: str) -> None:
+    """The render's error: shown in the Render Result, and reported (which stops an animation)."""
+    engine.error_set(f"RPNN: {message}")
+    engine.report({"ERROR"}, f"RPNN: {message}")
+
+
 def render(engine: bpy.types.RenderEngine, depsgraph: bpy.types.Depsgraph) -> None:
     """RenderEngine.render: one frame through the backend into the Render Result. An
     error is the engine's ERROR report (it stops an animation); Esc ends the backend."""
@@ -229,9 +235,7 @@ def render(engine: bpy.types.RenderEngine, depsgraph: bpy.types.Depsgraph) -> No
     try:
         job = backend_job(bpy.context, depsgraph, scene.rpnn.method, 0, work_folder(scene) / "engine.exr")
     except (BackendError, ExportError) as exc:
-        engine.error_set(f"RPNN: {exc}")
-        engine.report({"ERROR"}, f"RPNN: {exc}")
-        return
+        return _fail(engine, str(exc))
     for warning in job.warnings:
         engine.report({"WARNING"}, f"RPNN: {warning}")
 
@@ -246,16 +250,11 @@ def render(engine: bpy.types.RenderEngine, depsgraph: bpy.types.Depsgraph) -> No
             return
         channels = read_exr_channels(job.output)
     except BackendError as exc:
-        engine.error_set(f"RPNN: {exc}")
-        engine.report({"ERROR"}, f"RPNN: {exc}")
-        return
+        return _fail(engine, str(exc))
     height, width = channels["R"].shape
     if (width, height) != (engine.resolution_x, engine.resolution_y):
-        message = (f"RPNN: the backend rendered {width}x{height}, Blender expects {engine.resolution_x}x"
-                   f"{engine.resolution_y}: turn off the Render Region (RPNN renders whole frames)")
-        engine.error_set(message)
-        engine.report({"ERROR"}, message)
-        return
+        return _fail(engine, f"the backend rendered {width}x{height}, Blender expects {engine.resolution_x}x"
+                             f"{engine.resolution_y}: turn off the Render Region (RPNN renders whole frames)")
     for name, channel_count, ids, _, _ in PASSES:
         engine.add_pass(name, channel_count, ids, layer=depsgraph.view_layer.name)
     result = engine.begin_result(0, 0, width, height, layer=depsgraph.view_layer.name)

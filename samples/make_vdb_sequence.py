@@ -43,16 +43,16 @@ def evolving_cloud(resolution: int, frames: int, seed: int = 7) -> list[np.ndarr
     return sequence
 
 
-def write_grids(out: Path, frames: int, resolution: int, animate: str) -> tuple[Path, float]:
-    """The VDB files and the voxel size."""
+def write_grids(out: Path, frames: int, resolution: int, animate: str) -> Path:
+    """The VDB files; returns the first."""
     voxel = SPAN / resolution
     grids = evolving_cloud(resolution, frames) if animate == "cloud" else evolving_cloud(resolution, 1)
     for index, grid in enumerate(grids, start=1):
         write_float_grid(out / f"cloud_{index:04d}.vdb", "density", grid, voxel_size=voxel)
-    return out / "cloud_0001.vdb", voxel
+    return out / "cloud_0001.vdb"
 
 
-def build_blend(out: Path, first_vdb: Path, voxel: float, frames: int, animate: str, resolution: tuple[int, int],
+def build_blend(out: Path, first_vdb: Path, frames: int, animate: str, resolution: tuple[int, int],
                 samples: int) -> Path:
     import bpy
     from mathutils import Euler
@@ -137,8 +137,8 @@ def main() -> int:
         return 2
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
-    first, voxel = write_grids(out, args.frames, args.grid, args.animate)
-    blend = build_blend(out, first, voxel, args.frames, args.animate, tuple(args.resolution), args.samples)
+    first = write_grids(out, args.frames, args.grid, args.animate)
+    blend = build_blend(out, first, args.frames, args.animate, tuple(args.resolution), args.samples)
     print(f"wrote {blend} and its VDBs in {out}")
     return 0
 

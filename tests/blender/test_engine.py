@@ -214,7 +214,8 @@ def test_animated_camera_sun_and_world_reach_each_frames_export(tmp_path):
 
 PID_WRAPPER = """
 import os, sys
-(Path := __import__("pathlib").Path)(sys.argv[0]).with_name("backend.pid").write_text(str(os.getpid()))
+from pathlib import Path
+Path(sys.argv[0]).with_name("backend.pid").write_text(str(os.getpid()))
 os.execv({rpnn!r}, [{rpnn!r}, *sys.argv[1:]])
 """
 
@@ -275,3 +276,24 @@ def test_errors_reach_the_user_as_the_engines_report_and_stop_the_animation(tmp_
     assert status == ["ERROR"] and "trained for Henyey-Greenstein" in message, result
     assert "Traceback" not in message and result["alive"]
     assert not (tmp_path / "frames").exists()  # the first frame failed: nothing written, no later frame tried
+
+
+def test_sample_vdb_sequence_renders_headless_through_the_engine(tmp_path):
+    import subprocess
+
+    from blender_run import REPO
+
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "res"), "RPNN_BACKEND": str(RPNN)}
+    made = subprocess.run([sys.executable, str(REPO / "samples" / "make_vdb_sequence.py"), "--out", str(tmp_path),
+                           "--frames", "3", "--grid", "24", "--resolution", "24", "16", "--samples", "1"],
+                          capture_output=True, text=True, env=env, timeout=300)
+    assert made.returncode == 0, made.stdout + made.stderr
+    assert sorted(p.name for p in tmp_path.glob("cloud_*.vdb")) == [f"cloud_000{n}.vdb" for n in (1, 2, 3)]
+    rendered = subprocess.run([sys.executable, str(REPO / "samples" / "render_rpnn.py"), "--blend",
+                               str(tmp_path / "sequence.blend"), "--animation"],
+                              capture_output=True, text=True, env=env, timeout=300)
+    assert rendered.returncode == 0, rendered.stdout + rendered.stderr
+    assert "3 frames, seconds per frame" in rendered.stdout
+    frames = [read_exr(tmp_path / "frames" / f"000{n}.exr") for n in (1, 2, 3)]
+    assert all(f.shape == (16, 24, 4) and f[..., 3].max() > 0.3 for f in frames)
+    assert np.abs(frames[0][..., 3] - frames[2][..., 3]).max() > 0.05  # the cloud drifted
