@@ -43,3 +43,33 @@ def test_environment_overrides_the_preference(monkeypatch, tmp_path):
     monkeypatch.setenv("RPNN_BACKEND", str(tmp_path / "missing"))
     with pytest.raises(BackendError, match="was not found"):
         backend_command("rpnn")
+
+
+def test_server_answers_requests_in_one_process_and_cancel_ends_it(tmp_path):
+    from rpnn_addon.backend import BackendServer
+
+    script = _script(tmp_path, """
+import json, os, sys, time
+for line in sys.stdin:
+    argv = json.loads(line)
+    if argv == ["hang"]:
+        while True: time.sleep(0.1)
+    print(json.dumps({"progress": 0.5, "stage": "tracing"}), file=sys.stderr, flush=True)
+    print(json.dumps({"output": argv[0], "pid": os.getpid()} if argv[0] != "bad" else {"error": "bad scene"}),
+          flush=True)
+""")
+    server = BackendServer(script)  # runs `script serve`
+    replies = []
+    for request in (["a"], ["bad"], ["b"]):
+        server.submit(request)
+        deadline = time.monotonic() + 10
+        while server.reply() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        replies.append(server.reply())
+    assert replies[0]["output"] == "a" and replies[1] == {"error": "bad scene"} and replies[2]["output"] == "b"
+    assert replies[0]["pid"] == replies[2]["pid"] and server.progress.stage == "tracing"
+    server.submit(["hang"])
+    time.sleep(0.3)
+    assert server.reply() is None and server.poll() is None
+    server.cancel()
+    assert server.poll() is not None
