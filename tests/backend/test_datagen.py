@@ -44,8 +44,8 @@ def test_a_nearly_empty_cloud_is_redrawn(monkeypatch):
     draw = datagen._cloud
     drawn = []
 
-    def first_one_empty(config, rng):
-        medium = draw(config, rng)
+    def first_one_empty(config, rng, split):
+        medium = draw(config, rng, split)
         if not drawn:
             medium = dataclasses.replace(medium, values=torch.zeros_like(medium.values))
         drawn.append(medium)
@@ -56,8 +56,8 @@ def test_a_nearly_empty_cloud_is_redrawn(monkeypatch):
     assert len(drawn) == 2 and shard["densities"].shape[0] == TINY.points_per_shard
     assert (shard["densities"].float().amax(dim=(1, 2)) > 0).all()
     assert float(shard["cloud_size_mfp"][0]) == pytest.approx(drawn[1].extinction * 2.0)
-    monkeypatch.setattr(datagen, "_cloud", lambda config, rng: dataclasses.replace(
-        draw(config, rng), values=torch.zeros((8, 8, 8))))
+    monkeypatch.setattr(datagen, "_cloud", lambda config, rng, split: dataclasses.replace(
+        draw(config, rng, split), values=torch.zeros((8, 8, 8))))
     with pytest.raises(RuntimeError, match="train shard 2: 10 random clouds in a row were almost empty"):
         generate_shard(TINY, "train", 2)
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..volume.procedural import CloudShape, cumulus
+from ..volume.generators import GENERATORS
 from ..volume.vdb import write_float_grid
 
 GRID = 64
@@ -73,7 +73,7 @@ def write_benchmark_scenes(folder: Path, resolution: int = 64) -> list[Path]:
     """Write the grids and one scene file per entry of SCENES into `folder`."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    grids = {"cumulus": cumulus(CloudShape(resolution=GRID, noise_octaves=4), seed=CLOUD_SEED),
+    grids = {"cumulus": GENERATORS["cumulus"].make(GRID, CLOUD_SEED, noise_octaves=4),
              "box": hard_edged_box(GRID)}
     for grid_name, values in grids.items():
         write_float_grid(folder / f"{grid_name}.vdb", "density", values)

@@ -1,12 +1,14 @@
 """Training data: (descriptor, L_i) pairs on procedural clouds, sharded on disk.
 
-Each shard is one random cloud (shape from `random_cloud_shape`, optical size
-log-uniform in mean free paths) and `points_per_shard` samples drawn as in the paper:
-a random ray from outside the cloud's bounding sphere, a delta-tracked collision x
-along it (a free-flight point, so points follow where light actually interacts), a
-uniformly random light direction, and L_i(x, ray direction) for a unit-irradiance
-delta sun without sky, estimated by the path tracer's own L_i estimator with a fixed
-number of paths, or to a relative 95% confidence target capped at that number.
+Each shard is one random cloud (a generator of rpnn.volume.generators drawn uniformly
+from the split's, with random parameters; the held-out generator in the validation
+split only; optical size log-uniform in mean free paths) and `points_per_shard`
+samples drawn as in the paper: a random ray from outside the cloud's bounding
+sphere, a delta-tracked collision x along it (a free-flight point, so points follow
+where light actually interacts), a uniformly random light direction, and
+L_i(x, ray direction) for a unit-irradiance delta sun without sky, estimated by the
+path tracer's own L_i estimator with a fixed number of paths, or to a relative 95%
+confidence target capped at that number.
 
 Shards are safetensors files written atomically; generation is resumable (existing
 shards are skipped) and deterministic per (split seed, shard index). Training and
@@ -36,9 +38,11 @@ from ..scene.build import RenderScene
 from ..tracing.inscatter import estimate_inscattered
 from ..tracing.integrator import STREAM_TRAINING_RAYS, sample_collision
 from ..volume.grid import Medium
-from ..volume.procedural import cumulus, random_cloud_shape
+from ..volume.generators import GENERATORS, HELD_OUT, TRAINING_GENERATORS, split_generators
 
 SPLIT_SEEDS = {"train": 0, "validation": 1_000_003}
+# The cloud kinds of data whose datagen.json predates the generator settings.
+BEFORE_GENERATORS = {"generators": ["cumulus"], "held_out": []}
 MAX_CLOUD_DRAWS = 10
 
 
@@ -54,14 +58,19 @@ class DatagenConfig:
     max_bounces: int = 256
     levels: int = 10
     base_spacing_mfp: float = 0.5
+    generators: tuple[str, ...] = TRAINING_GENERATORS  # cloud kinds of both splits (rpnn.volume.generators)
+    held_out: tuple[str, ...] = (HELD_OUT,)  # kinds only the validation split adds
 
 
 def shard_path(folder: Path, index: int) -> Path:
     return Path(folder) / f"shard_{index:05d}.safetensors"
 
 
-def _cloud(config: DatagenConfig, rng: np.random.Generator) -> Medium:
-    values = cumulus(random_cloud_shape(rng, config.resolution), seed=int(rng.integers(1 << 31)))
+def _cloud(config: DatagenConfig, rng: np.random.Generator, split: str = "train") -> Medium:
+    names = split_generators(config.generators, config.held_out, split)
+    # One kind draws nothing: data made before there were generators stays as it was.
+    name = names[int(rng.integers(len(names)))] if len(names) > 1 else names[0]
+    values = GENERATORS[name].random(rng, config.resolution)
     extent = 2.0  # the grid spans [-1, 1]^3 in world units
     size_mfp = math.exp(rng.uniform(*np.log(config.cloud_size_mfp)))
     h = extent / config.resolution
@@ -153,7 +162,7 @@ def generate_shard(config: DatagenConfig, split: str, index: int) -> dict[str, t
     # stay as they were.
     first_attempt = 1
     for _ in range(MAX_CLOUD_DRAWS):
-        medium = _cloud(config, rng)
+        medium = _cloud(config, rng, split)
         scene = RenderScene([medium], np.zeros((0, 7)), np.zeros(3), camera=None)
         sampled = _sample_points(scene, config.points_per_shard, rng, seed, first_attempt)
         if sampled is not None:
@@ -184,8 +193,10 @@ def write_config(folder: Path, config: DatagenConfig) -> None:
     data = asdict(config)
     if path.exists():
         # A setting missing from the file did not exist when the data was made, and new
-        # settings default to the old behaviour (relative_ci: None, a fixed path count).
-        existing = {**json.loads(json.dumps(asdict(DatagenConfig()))), **json.loads(path.read_text())}
+        # settings default to the old behaviour (relative_ci: None, a fixed path count;
+        # BEFORE_GENERATORS: cumulus clouds only).
+        existing = {**json.loads(json.dumps(asdict(DatagenConfig()))), **BEFORE_GENERATORS,
+                    **json.loads(path.read_text())}
         if existing != json.loads(json.dumps(data)):
             raise ValueError(f"'{folder}' holds data made with other settings ({path}); use a new folder")
         return
