@@ -237,16 +237,6 @@ def test_shipped_model_agrees_with_the_path_tracer(tmp_path):
     assert rpnn[..., :3].mean() == pytest.approx(reference[..., :3].mean(), rel=0.10)
 
 
-def test_two_volumes_are_refused(tmp_path):
-    values = cumulus(CloudShape(resolution=16, noise_octaves=2), seed=1)
-    data = scene_dict(str(write_grid(tmp_path, values)), box_matrix(2.0, 16), density=40.0, albedo=(0.99,) * 3,
-                      phase={"type": "henyey_greenstein", "g": 0.857}, suns=[SUN])
-    data["volumes"].append(dict(data["volumes"][0], name="second"))
-    scene_file = load_scene_file(write_scene(tmp_path, data))
-    with pytest.raises(RpnnError, match="supports one"):
-        load_for_scene(None, scene_file, build_render_scene(scene_file))
-
-
 @pytest.mark.parametrize("degrees, backlit", [(30.0, True), (60.0, False), (150.0, False)])
 def test_backlit_suns_warn(tmp_path, degrees, backlit):
     # The camera looks along +Y; the sun sits `degrees` off that axis (behind the cloud when small).

@@ -9,7 +9,7 @@ from pathlib import Path
 from ..errors import RpnnError
 from ..scene.build import RenderScene
 from ..scene.format import SceneFile
-from .domain import check_domain, cloud_size_mfp, require_one_volume
+from .domain import check_domain, cloud_size_mfp, require_one_material
 from .model_io import ModelFile, load_model
 
 MODELS = Path(__file__).resolve().parent / "models"
@@ -54,7 +54,7 @@ def select_model(size_mfp: float, width: int = DEFAULT_WIDTH) -> Path:
 def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene
                    ) -> tuple[ModelFile, Path, list[str]]:
     """The given model, or the shipped one the scene needs; with the domain warnings."""
-    require_one_volume(scene)
+    require_one_material(scene)
     path = Path(model_path) if model_path is not None else select_model(cloud_size_mfp(scene))
     model = load_model(path, device=scene.media[0].values.device)
     return model, path, check_domain(model, scene_file, scene)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -75,9 +76,10 @@ def stencil_points(points: torch.Tensor, view: torch.Tensor, toward_light: torch
 
 
 @njit(cache=True, parallel=True)
-def _descriptor_kernel(mips, level_mip, spacings, world_to_array, points, view, toward_light, out):
+def _descriptor_kernel(mips, level_mip, spacings, world_to_array, points, view, toward_light, scale, out):
     """CPU kernel: the same frame, stencil and lookups as the torch path in
-    compute_descriptor, with the tracer's own trilinear lookup and no temporaries."""
+    compute_descriptor, with the tracer's own trilinear lookup and no temporaries;
+    adds scale x the lookups of one medium to out."""
     for n in prange(points.shape[0]):
         zx, zy, zz = toward_light[n, 0], toward_light[n, 1], toward_light[n, 2]
         inv = 1.0 / math.sqrt(zx * zx + zy * zy + zz * zz)
@@ -118,36 +120,53 @@ def _descriptor_kernel(mips, level_mip, spacings, world_to_array, points, view, 
                     qy = (cy + s * (i * ax[1] + j * ay[1] - 2 * az[1]) + 0.5) * inv_scale - 0.5
                     qz = (cz + s * (i * ax[2] + j * ay[2] - 2 * az[2]) + 0.5) * inv_scale - 0.5
                     for m in range(9):  # STENCIL_Z, from -2
-                        out[n, k, p] = density_at(values, qx + m * dx, qy + m * dy, qz + m * dz)
+                        out[n, k, p] += scale * density_at(values, qx + m * dx, qy + m * dy, qz + m * dz)
                         p += 1
 
 
-def compute_descriptor(medium: Medium, points: torch.Tensor, view: torch.Tensor, toward_light: torch.Tensor,
-                       config: DescriptorConfig = DescriptorConfig(), chunk: int = 4096,
+def compute_descriptor(media: Medium | Sequence[Medium], points: torch.Tensor, view: torch.Tensor,
+                       toward_light: torch.Tensor, config: DescriptorConfig = DescriptorConfig(), chunk: int = 4096,
                        use_torch: bool | None = None) -> Descriptor:
     """Descriptors for N world points (N, 3), unit ray directions and light directions
-    (N, 3), on the medium's device: the numba kernel on the CPU, torch grid_sample in
+    (N, 3), on the media's device: the numba kernel on the CPU, torch grid_sample in
     chunks of `chunk` points elsewhere (`use_torch` forces the torch path; both are
-    tested to agree)."""
-    device = medium.values.device
+    tested to agree).
+
+    Several media (volume objects): the stencil reads their summed extinction, in units
+    of the largest medium extinction (spacings in its mean free paths), each medium from
+    its own mip pyramid. One medium reads its grid values, as in training."""
+    media = [media] if isinstance(media, Medium) else list(media)
+    device = media[0].values.device
     points = torch.as_tensor(points, dtype=torch.float64, device=device)
     view = torch.as_tensor(view, dtype=torch.float64, device=device)
     toward_light = torch.as_tensor(toward_light, dtype=torch.float64, device=device).expand_as(points).contiguous()
-    mfp = 1.0 / medium.extinction if medium.extinction > 0 else math.inf
+    reference = max(m.extinction for m in media)
+    mfp = 1.0 / reference if reference > 0 else math.inf
     base = config.base_spacing_mfp * mfp
     spacings = [base * 2 ** k for k in range(config.levels)]
+    out = torch.zeros((points.shape[0], config.levels, POINTS_PER_LEVEL), dtype=torch.float32, device=device)
+    gamma = torch.arccos((view * toward_light).sum(dim=-1).clamp(-1.0, 1.0)).to(torch.float32)
+    on_cpu = not (device.type != "cpu" if use_torch is None else use_torch)
+    for medium in media:
+        scale = medium.extinction / reference if reference > 0 else 1.0
+        _add_lookups(medium, scale, spacings, points, view, toward_light, out, chunk, on_cpu)
+    return Descriptor(out, gamma)
+
+
+def _add_lookups(medium: Medium, scale: float, spacings: list[float], points: torch.Tensor, view: torch.Tensor,
+                 toward_light: torch.Tensor, out: torch.Tensor, chunk: int, on_cpu: bool) -> None:
+    """Add scale x one medium's stencil densities to out (N, levels, 225)."""
+    device = medium.values.device
     voxel = voxel_size(medium)
     available = max(1, int(math.ceil(math.log2(max(medium.values.shape)))) + 1)
     levels = [mip_level_for_spacing(s, voxel, available) for s in spacings]
     pyramid = medium.mip_pyramid(max(levels) + 1)
     world_to_array = torch.as_tensor(np.linalg.inv(medium.array_to_world), dtype=torch.float64, device=device)
-    out = torch.empty((points.shape[0], config.levels, POINTS_PER_LEVEL), dtype=torch.float32, device=device)
-    gamma = torch.arccos((view * toward_light).sum(dim=-1).clamp(-1.0, 1.0)).to(torch.float32)
-    if not (device.type != "cpu" if use_torch is None else use_torch):
+    if on_cpu:
         _descriptor_kernel(tuple(level.numpy() for level in pyramid), np.array(levels, dtype=np.int64),
                            np.array(spacings), world_to_array.numpy(), points.numpy(), view.numpy(),
-                           toward_light.numpy(), out.numpy())
-        return Descriptor(out, gamma)
+                           toward_light.numpy(), float(scale), out.numpy())
+        return
     offsets = stencil_offsets(device)
     for start in range(0, points.shape[0], chunk):
         sl = slice(start, start + chunk)
@@ -159,5 +178,4 @@ def compute_descriptor(medium: Medium, points: torch.Tensor, view: torch.Tensor,
         for k, mip in enumerate(levels):
             q = center[:, None, :] + spacings[k] * offsets_array
             q = (q + 0.5) / 2 ** mip - 0.5
-            out[sl, k] = trilinear(pyramid[mip], q)
-    return Descriptor(out, gamma)
+            out[sl, k] += scale * trilinear(pyramid[mip], q)

@@ -15,15 +15,35 @@ from .model_io import ModelFile
 
 
 def cloud_size_mfp(scene: RenderScene) -> float:
-    medium = scene.media[0]
-    box_lo, box_hi = medium.world_bounds()
-    return float(np.max(box_hi - box_lo)) * medium.extinction
+    """The largest extent of a volume's box in mean free paths at grid value 1, over the
+    scene's volumes (each training cloud is one volume)."""
+    sizes = []
+    for medium in scene.media:
+        box_lo, box_hi = medium.world_bounds()
+        sizes.append(float(np.max(box_hi - box_lo)) * medium.extinction)
+    return max(sizes)
 
 
-def require_one_volume(scene: RenderScene) -> None:
-    if len(scene.media) != 1:
-        raise RpnnError(f"the scene has {len(scene.media)} volumes; the RPNN renderer supports one",
-                        "join the volumes into one grid, or render with --method path_trace")
+def _material(medium: Medium) -> str:
+    g1, g2, _, w = medium.phase  # rpnn.phase's row: a Henyey-Greenstein lobe when w = 0
+    phase = f"Henyey-Greenstein g = {g1:.4g}" if w == 0.0 else f"Mie fit (g = {g1:.4g}, {g2:.4g}; weight {w:.3g})"
+    return f"albedo {np.round(medium.albedo, 4).tolist()}, {phase}"
+
+
+def require_one_material(scene: RenderScene) -> None:
+    """Refuse volumes of different materials (albedo, phase function): the network
+    predicts light scattered in one material. Volumes of one material may overlap and
+    differ in density; the descriptor reads their summed extinction."""
+    if not scene.media:
+        raise RpnnError("the scene has no volume", "add a volume object to render with the RPNN")
+    first = scene.media[0]
+    for other in scene.media[1:]:
+        if not (np.allclose(other.albedo, first.albedo, rtol=0.0, atol=1e-6)
+                and np.allclose(other.phase, first.phase, rtol=0.0, atol=1e-6)):
+            raise RpnnError(f"volumes '{first.name}' ({_material(first)}) and '{other.name}' ({_material(other)}) "
+                            "have different materials; the RPNN renders volumes of one material only",
+                            "give every volume the same Color and Anisotropy (or phase function), or render "
+                            "with --method path_trace")
 
 
 # Training clouds have 40-89% of their nonzero voxels at the grid's maximum (the
@@ -55,8 +75,8 @@ def backlit_suns(scene: RenderScene) -> list[int]:
 def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) -> list[str]:
     """Refuse what the model cannot render; return warnings for what it renders less well."""
     warnings = []
-    require_one_volume(scene)
-    spec = scene_file.volumes[0]
+    require_one_material(scene)
+    spec = scene_file.volumes[0]  # every volume has its material
     domain = model.domain
     phase = domain.get("phase", {})
     if spec.phase.type != phase.get("type", "henyey_greenstein") or \
@@ -74,8 +94,8 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
     if not size_lo <= size_mfp <= size_hi:
         warnings.append(f"the cloud spans {size_mfp:.0f} mean free paths, outside the {size_lo:.0f}-{size_hi:.0f} "
                         "seen in training: expect larger errors")
-    if solid_fraction(scene.media[0]) > SOLID_FRACTION:
-        warnings.append("the volume has one density value throughout (a solid shape, e.g. a mesh turned into a "
+    if max(solid_fraction(medium) for medium in scene.media) > SOLID_FRACTION:
+        warnings.append("a volume has one density value throughout (a solid shape, e.g. a mesh turned into a "
                         "volume): the RPNN learned from clouds and measured 9x a cloud's error on such a shape "
                         "(rpnn bench chart, box scene); compare with --method path_trace")
     if scene.camera is not None and backlit_suns(scene):

@@ -25,7 +25,7 @@ from ..tracing.image import render_samples
 from ..tracing.inscatter import estimate_inscattered
 from ..tracing.pacing import Pacer
 from .descriptor import compute_descriptor
-from .domain import require_one_volume
+from .domain import require_one_material
 from .kernels import camera_collisions, scatter_onward
 from .model_io import ModelFile
 from .ood import DescriptorDistribution
@@ -44,10 +44,10 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     fallback off (it is off anyway for a model without a descriptor distribution)."""
     if explicit_bounces < 0:
         raise RpnnError(f"explicit_bounces is {explicit_bounces}", "use 0 (the paper's estimator) or more")
-    require_one_volume(scene)  # the network, the fallback and the forced scattering see one medium
+    require_one_material(scene)  # the network and the fallback see one material
     camera = scene.camera
     h, w = camera.height, camera.width
-    medium = scene.media[0]
+    medium = scene.media[0]  # every volume's material
     args = scene.kernel_arguments()
     values, majorants, rows, _, _ = args
     cam = camera.packed()
@@ -61,7 +61,9 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     fell_back = np.zeros((h, w))
     network_samples = 0
     started = time.perf_counter()
-    plan = plan_direct_samples(scene, seed, direct_samples, adaptive_direct and explicit_bounces > 0)
+    # The forced first scattering traces one volume: several are delta tracked throughout.
+    adaptive = adaptive_direct and explicit_bounces > 0 and len(scene.media) == 1
+    plan = plan_direct_samples(scene, seed, direct_samples, adaptive)
     distribution = model.distribution if fallback_paths > 0 else None
     max_bounces = int(model.domain.get("max_bounces", 256))
     estimators = plan.estimators
@@ -124,7 +126,6 @@ def _network_inscattered(scene: RenderScene, model: ModelFile, points: np.ndarra
     """The network's L_i (N, 3) at `points` seen along `views`, summed over suns times
     their irradiance, and which points have a descriptor (for any sun) outside
     `distribution` (none without one)."""
-    medium = scene.media[0]
     points_t, views_t = torch.from_numpy(points), torch.from_numpy(views)
     scattered = torch.zeros((len(points), 3))
     outside = torch.zeros(len(points), dtype=torch.bool)
@@ -133,7 +134,7 @@ def _network_inscattered(scene: RenderScene, model: ModelFile, points: np.ndarra
         irradiance = torch.from_numpy(sun[3:6].astype(np.float32))
         for start in range(0, len(points), chunk):
             sl = slice(start, start + chunk)
-            descriptor = compute_descriptor(medium, points_t[sl], views_t[sl], toward[sl], model.descriptor)
+            descriptor = compute_descriptor(scene.media, points_t[sl], views_t[sl], toward[sl], model.descriptor)
             with torch.no_grad():
                 predicted = model.network.predict(descriptor)
                 if distribution is not None:
