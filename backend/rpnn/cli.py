@@ -50,6 +50,27 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _generator_list(text: str) -> list[str]:
+    from .volume.generators import GENERATORS
+
+    names = list(GENERATORS) if text == "all" else [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in GENERATORS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown generator {', '.join(unknown) or text!r}; choose from "
+                                         f"{', '.join(GENERATORS)} or all")
+    return names
+
+
+def _albedo_list(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of numbers: {text!r}") from None
+    if not all(0.0 < v <= 1.0 for v in values):
+        raise argparse.ArgumentTypeError(f"albedos must be in (0, 1], got {text}")
+    return values
+
+
 def _non_negative_float(text: str) -> float:
     value = float(text)
     if not math.isfinite(value) or value < 0.0:
@@ -190,7 +211,12 @@ def _parser() -> argparse.ArgumentParser:
                                           "a ladder of samples and with our path tracer; error against a converged "
                                           "path-traced reference; CSV, JSON and a PNG chart per scene.")
     rp.add_argument("--models", type=Path, nargs="*", help="model files (default: the shipped models)")
-    rp.add_argument("--clouds", type=_positive_int, default=3)
+    rp.add_argument("--clouds", type=_positive_int, default=1, help="validation clouds per generator and albedo")
+    rp.add_argument("--generators", type=_generator_list, default="all",
+                    help="comma-separated cloud generators (rpnn.volume.generators), or all (the default, the "
+                         "held-out one included); each is reported separately")
+    rp.add_argument("--albedos", type=_albedo_list, default="0.99,1.0",
+                    help="comma-separated albedos: every cloud is rendered at each")
     rp.add_argument("--resolution", type=_positive_int, default=128)
     rp.add_argument("--cloud-size-mfp", type=_positive_float, default=100.0, help="cloud extent in mean free paths")
     rp.add_argument("--ladder", default="1,2,4,8", help="RPNN samples per pixel")

@@ -268,6 +268,7 @@ def test_halo_brightness_sees_only_the_thin_halo():
 def test_bench_rpnn_end_to_end(tmp_path, capsys):
     out = tmp_path / "rpnn"
     args = ["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
+            "--generators", "cumulus", "--albedos", "0.99",
             "--resolution", "12", "--reference-samples", "16", "--ladder", "1,2", "--pt-ladder", "2,4",
             "--threads", "2", "--out", str(out)]
     assert main(args) == 0
@@ -314,6 +315,7 @@ def test_bench_rpnn_times_the_path_tracer_before_and_after_and_keeps_the_faster(
     monkeypatch.setattr(bench, "render_path_traced", timed)
     out = tmp_path / "rpnn"
     assert main(["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
+                 "--generators", "cumulus", "--albedos", "0.99",
                  "--resolution", "12", "--reference-samples", "16", "--ladder", "1", "--pt-ladder", "2,4",
                  "--threads", "2", "--out", str(out)]) == 0
     assert calls[2, 0] == calls[4, 0] == 2
@@ -332,14 +334,19 @@ def _summary_rows(flips: list[float], relmse: float = 0.002) -> list[dict]:
     rows = []
     for index, flip in enumerate(flips):
         common = dict(scene=f"validation_{index}", flip_noise_free=flip, halo_brightness=1.0, relmse_cloud=relmse,
-                      flip_cloud=flip, flip_cloud_exposures=flip, coverage=0.5)
+                      flip_cloud=flip, flip_cloud_exposures=flip, coverage=0.5, brightness=1.0)
         rows.append(dict(common, label="path tracer", model="", weights=0, spp=16, seconds=10.0, relmse=0.1, flip=0.2))
         rows.append(dict(common, label="RPNN m", model="m", weights=1000, spp=4, seconds=1.0, relmse=relmse, flip=flip))
     return rows
 
 
+def _clouds(count: int, noise: float = 0.0, generators=("cumulus",) * 2, albedos=(0.99,) * 2) -> list[dict]:
+    return [{"scene": f"validation_{i}", "generator": generators[i], "albedo": albedos[i],
+             "reference_noise_relmse": noise} for i in range(count)]
+
+
 def test_targets_are_met_on_every_cloud_not_on_average():
-    clouds = [{"reference_noise_relmse": 0.0}] * 2
+    clouds = _clouds(2)
     assert summarize(_summary_rows([0.04, 0.049]), clouds, ["m"], 0)["models"][0]["meets_targets"]
     # A mean of 0.045 with one cloud at 0.06 misses, and so does one cloud's relMSE above 0.01.
     missing = summarize(_summary_rows([0.03, 0.06]), clouds, ["m"], 0)
@@ -350,12 +357,26 @@ def test_targets_are_met_on_every_cloud_not_on_average():
     assert not summarize(rows, clouds, ["m"], 1)["models"][0]["meets_targets"]
 
 
+def test_the_summary_reports_each_generator_and_albedo_and_the_refused_clouds():
+    rows = _summary_rows([0.03, 0.06, 0.04])
+    rows[3]["brightness"] = 0.9  # the held-out cloud at albedo 1.0 (model m) comes out dark
+    rows = [r for r in rows if not (r["scene"] == "validation_2" and r["model"] == "m")]  # refused
+    clouds = _clouds(3, generators=("cumulus", "noise", "noise"), albedos=(0.99, 1.0, 0.99))
+    model = summarize(rows, clouds, ["m"], 0)["models"][0]
+    assert model["refused"] == ["validation_2"] and model["clouds_rendered"] == ["validation_0", "validation_1"]
+    groups = {(g["generator"], g["albedo"]): g for g in model["per_generator"]}
+    assert set(groups) == {("cumulus", 0.99), ("noise", 1.0)}
+    assert groups["noise", 1.0]["held_out"] and not groups["cumulus", 0.99]["held_out"]
+    assert groups["cumulus", 0.99]["meets_targets"] and not groups["noise", 1.0]["meets_targets"]
+    assert groups["noise", 1.0]["max_lowest_flip"] == 0.06 and groups["noise", 1.0]["mean_brightness"] == 0.9
+
+
 def _speed_rows(rpnn_errors: list[float], noise: float) -> list[dict]:
     """One cloud: a path tracer whose error against the noise-free image is 1 / seconds,
     and an RPNN ladder (1 s, 4 s, ...) with the given errors; every relMSE as measured
     against a reference with `noise`."""
     common = dict(scene="validation_0", flip=0.04, flip_noise_free=0.04, halo_brightness=1.0, relmse_cloud=0.0,
-                  flip_cloud=0.04, flip_cloud_exposures=0.03, coverage=0.5)
+                  flip_cloud=0.04, flip_cloud_exposures=0.03, coverage=0.5, brightness=1.0)
     rows = [dict(common, label="path tracer", model="", weights=0, spp=spp, seconds=seconds,
                  relmse=1.0 / seconds + noise) for spp, seconds in ((64, 10.0), (256, 40.0))]
     rows += [dict(common, label="RPNN m", model="m", weights=1000, spp=4 ** (i + 1), seconds=4.0 ** i,
@@ -365,7 +386,7 @@ def _speed_rows(rpnn_errors: list[float], noise: float) -> list[dict]:
 
 def test_speedup_compares_errors_against_the_noise_free_image():
     noise = 0.001
-    clouds = [{"reference_noise_relmse": noise}]
+    clouds = _clouds(1, noise)
     model = summarize(_speed_rows([0.003, 0.001], noise), clouds, ["m"], 0)["models"][0]
     # Converged at 4 s with an error of 0.001: the path tracer needs 1000 s for that.
     assert model["spp"] == 16 and not model["speedup_is_lower_bound"]

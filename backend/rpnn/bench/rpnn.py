@@ -33,7 +33,7 @@ from ..neural.renderer import render_rpnn
 from ..scene.build import RenderScene, build_render_scene
 from ..scene.format import parse_scene
 from ..tracing.image import FORCED, SKIPPED
-from ..volume.procedural import CloudShape, cumulus
+from ..volume.generators import GENERATORS, HELD_OUT
 from ..volume.vdb import write_float_grid
 from .common import cached_reference, converged_rung, error_without_reference_noise, reference_noise
 
@@ -45,29 +45,46 @@ NOISE_SEED = 20_000  # the path-traced image that adds reference-like noise (fli
 CLOUD_ALPHA = 0.01  # reference alpha above it: the cloud's pixels; below it: its thin halo
 
 
-def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float, samples: int) -> dict:
-    rng = np.random.default_rng(SPLIT_SEEDS["validation"] + BENCH_SEED_OFFSET + index)
-    # Cumulus-like clouds that fill the frame (training shapes vary far more).
-    shape = CloudShape(resolution=64, blobs=int(rng.integers(10, 20)), noise_octaves=4)
-    values = cumulus(shape, seed=int(rng.integers(1 << 31)))
-    vdb = folder / f"validation_{index}.vdb"
+def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float, samples: int,
+                     generator: str = "cumulus", albedo: float = 0.99) -> dict:
+    """Validation cloud `index` of `generator` (rpnn.volume.generators) at `albedo`, with
+    a random sun; its VDB is written into `folder`. Cumulus clouds are the bench's
+    original ones, frame-filling shapes seen from the side; other generators draw random
+    parameters over their documented ranges and are seen from 25 degrees above."""
+    position = list(GENERATORS).index(generator)
+    rng = np.random.default_rng(SPLIT_SEEDS["validation"] + BENCH_SEED_OFFSET + 1000 * position + index)
+    if generator == "cumulus":
+        blobs = int(rng.integers(10, 20))
+        values = GENERATORS["cumulus"].make(64, int(rng.integers(1 << 31)), blobs=blobs, noise_octaves=4)
+    else:
+        values = GENERATORS[generator].random(rng, 64)
+    vdb = folder / f"validation_{generator}_{index}.vdb"
     write_float_grid(vdb, "density", values)
-    h = 2.0 / shape.resolution
+    h = 2.0 / values.shape[0]
     matrix = (np.diag([h, h, h, 1.0]) + np.array([[0, 0, 0, -1 + 0.5 * h]] * 3 + [[0, 0, 0, 0]])).tolist()
     extinction = size_mfp / 2.0
     theta = rng.uniform(0.2, 1.2)  # sun elevation
     phi = rng.uniform(0, 2 * math.pi)
     toward_sun = [math.cos(theta) * math.cos(phi), math.cos(theta) * math.sin(phi), math.sin(theta)]
+    if generator == "cumulus":
+        # The grid spans [-1, 1]^3; an 80 mm lens 3 units away frames the cloud inside it.
+        focal, camera_to_world = 80.0, [[1, 0, 0, 0], [0, 0, -1, -3.0], [0, 1, 0, 0], [0, 0, 0, 1]]
+    else:
+        # 3.5 units away, 25 degrees above the horizon, looking at the origin: a 50 mm lens frames the grid.
+        c, s_ = math.cos(math.radians(25.0)), math.sin(math.radians(25.0))
+        focal, camera_to_world = 50.0, [[1, 0, 0, 0], [0, s_, -c, -3.5 * c], [0, c, s_, 3.5 * s_], [0, 0, 0, 1]]
+    digest = hashlib.sha256(values.tobytes()).hexdigest()[:16]  # a changed generator is another cloud
+    original = generator == "cumulus" and albedo == 0.99  # the bench's clouds before there were generators
     return {
         "format": "rpnn-scene", "version": 1,
-        "volumes": [{"name": f"validation {index}", "vdb": str(vdb), "index_to_world": matrix,
-                     "object_to_world": matrix, "density": extinction, "space": "world",
-                     "albedo": [0.99] * 3, "phase": {"type": "henyey_greenstein", "g": 0.857}}],
+        "volumes": [{"name": f"validation {index}" if original else
+                     f"validation {generator} {index} (grid {digest}), albedo {albedo:g}",
+                     "vdb": str(vdb), "index_to_world": matrix, "object_to_world": matrix, "density": extinction,
+                     "space": "world", "albedo": [albedo] * 3, "phase": {"type": "henyey_greenstein", "g": 0.857}}],
         "suns": [{"direction": [-c for c in toward_sun], "irradiance": [3.0] * 3, "angle": 0.0}],
         "sky": {"radiance": [0.0, 0.0, 0.0]},
-        # The grid spans [-1, 1]^3; an 80 mm lens 3 units away frames the cloud inside it.
-        "camera": {"projection": "perspective", "resolution": [resolution, resolution], "focal_length_mm": 80.0,
-                   "camera_to_world": [[1, 0, 0, 0], [0, 0, -1, -3.0], [0, 1, 0, 0], [0, 0, 0, 1]]},
+        "camera": {"projection": "perspective", "resolution": [resolution, resolution], "focal_length_mm": focal,
+                   "camera_to_world": camera_to_world},
         "render": {"method": "path_trace", "samples": samples, "seed": 0, "max_bounces": 256},
     }
 
@@ -168,21 +185,51 @@ def _pt_time_for(error: float, pt_rows: list[dict], noise: float = 0.0) -> float
     return float(efficiency / error)
 
 
+def validation_clouds(generators: list[str], per_generator: int, albedos: list[float]) -> list[dict]:
+    """The bench's clouds: `per_generator` clouds of each generator, each at every
+    albedo. Seeds follow a cloud's generator and number, not the selection, so a subset
+    renders the same clouds; the original cumulus clouds at albedo 0.99 keep their names."""
+    unknown = [g for g in generators if g not in GENERATORS]
+    if unknown:
+        raise RpnnError(f"--generators: unknown generator {', '.join(unknown)}", f"choose from {', '.join(GENERATORS)}")
+    clouds = []
+    for generator in generators:
+        for k in range(per_generator):
+            for albedo in albedos:
+                original = generator == "cumulus" and albedo == 0.99
+                scene = f"validation_{k}" if original else f"validation_{generator}_{k}_albedo_{albedo:g}"
+                clouds.append({"scene": scene,
+                               "generator": generator, "cloud": k, "albedo": albedo, "held_out": generator == HELD_OUT,
+                               "seed_index": 1000 * list(GENERATORS).index(generator) + k})
+    return clouds
+
+
+def _meets_targets(relmse_per_cloud: list[float], lowest_flip_per_cloud: list[float]) -> bool:
+    # Per cloud, not on average: a model that misses on one validation cloud misses.
+    return max(relmse_per_cloud) <= RELMSE_TARGET and max(lowest_flip_per_cloud) <= FLIP_TARGET
+
+
 def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_bounces: int) -> dict:
     """Per model: the converged rung's errors and speed-up, the lowest FLIP per cloud,
-    whether it meets the targets on every cloud; and the default model (the smallest
-    that does, else the most accurate by relMSE)."""
+    whether it meets the targets on every cloud it renders, the same per generator and
+    albedo (`per_generator`, the held-out generator marked), the clouds it refused; and
+    the default model (the smallest that meets the targets, else the most accurate by
+    relMSE)."""
     summary = {"relmse_target": RELMSE_TARGET, "flip_target": FLIP_TARGET, "explicit_bounces": explicit_bounces,
                "clouds": clouds, "models": []}
     for model_name in names:
         finals, speedups, measured_speedups, denoised, best_flips, best_noise_free = [], [], [], [], [], []
-        best_cloud_exposures = []
+        best_cloud_exposures, rendered, refused = [], [], []
         resolved = True
-        for index in range(len(clouds)):
-            name = f"validation_{index}"
-            noise = clouds[index]["reference_noise_relmse"]
+        for cloud in clouds:
+            name = cloud["scene"]
+            noise = cloud["reference_noise_relmse"]
             ladder_rows = [dict(r, relmse_without_reference_noise=error_without_reference_noise(r["relmse"], noise)[0])
                            for r in rows if r["scene"] == name and r["model"] == model_name]
+            if not ladder_rows:
+                refused.append(name)
+                continue
+            rendered.append(cloud)
             # Converged: where the error against the noise-free image stops falling.
             final = converged_rung(ladder_rows, "relmse_without_reference_noise")
             best_flips.append(min(ladder_rows, key=lambda r: r["flip"]))
@@ -196,6 +243,10 @@ def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_b
             # The same errors as measured, reference noise and all: what earlier benches reported.
             measured_speedups.append(_pt_time_for(final["relmse"], pt_rows) / final["seconds"])
             denoised.append(max(final["relmse"] - noise, 0.0))
+        if not finals:
+            summary["models"].append({"model": model_name, "refused": refused, "meets_targets": False,
+                                      "mean_relmse": math.inf, "weights": math.inf, "per_generator": []})
+            continue
         entry = {"model": model_name, "weights": finals[0]["weights"], "spp": finals[0]["spp"],
                  "mean_relmse": float(np.mean([f["relmse"] for f in finals])),
                  "mean_relmse_without_reference_noise": float(np.mean(denoised)),
@@ -216,12 +267,24 @@ def summarize(rows: list[dict], clouds: list[dict], names: list[str], explicit_b
                  "speedup_vs_path_tracer_at_equal_error": float(np.exp(np.mean(np.log(speedups)))),
                  "speedup_per_cloud": speedups,
                  "speedup_is_lower_bound": not resolved,
-                 "speedup_at_equal_measured_error": float(np.exp(np.mean(np.log(measured_speedups))))}
+                 "speedup_at_equal_measured_error": float(np.exp(np.mean(np.log(measured_speedups)))),
+                 "clouds_rendered": [c["scene"] for c in rendered], "refused": refused}
         entry["relmse_per_cloud"] = [f["relmse"] for f in finals]
         entry["spp_per_cloud"] = [f["spp"] for f in finals]
-        # Per cloud, not on average: a model that misses on one validation cloud misses.
-        entry["meets_targets"] = (max(entry["relmse_per_cloud"]) <= RELMSE_TARGET
-                                  and max(entry["lowest_flip_per_cloud"]) <= FLIP_TARGET)
+        entry["meets_targets"] = _meets_targets(entry["relmse_per_cloud"], entry["lowest_flip_per_cloud"])
+        groups: dict[tuple, list[int]] = {}
+        for i, cloud in enumerate(rendered):
+            groups.setdefault((cloud["generator"], cloud["albedo"]), []).append(i)
+        entry["per_generator"] = [
+            {"generator": generator, "albedo": albedo, "held_out": generator == HELD_OUT, "clouds": len(members),
+             "mean_relmse": float(np.mean([entry["relmse_per_cloud"][i] for i in members])),
+             "max_relmse": float(max(entry["relmse_per_cloud"][i] for i in members)),
+             "mean_lowest_flip": float(np.mean([entry["lowest_flip_per_cloud"][i] for i in members])),
+             "max_lowest_flip": float(max(entry["lowest_flip_per_cloud"][i] for i in members)),
+             "mean_brightness": float(np.mean([finals[i]["brightness"] for i in members])),
+             "meets_targets": _meets_targets([entry["relmse_per_cloud"][i] for i in members],
+                                             [entry["lowest_flip_per_cloud"][i] for i in members])}
+            for (generator, albedo), members in groups.items()]
         summary["models"].append(entry)
     meeting = [m for m in summary["models"] if m["meets_targets"]]
     choice = min(meeting, key=lambda m: m["weights"]) if meeting else min(summary["models"],
@@ -248,11 +311,12 @@ def bench_rpnn(args: argparse.Namespace) -> None:
     rows: list[dict] = []
     clouds: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
-        for index in range(args.clouds):
-            data = validation_scene(index, Path(tmp), args.resolution, args.cloud_size_mfp, args.reference_samples)
+        for spec in validation_clouds(args.generators, args.clouds, args.albedos):
+            index, name = spec["seed_index"], spec["scene"]
+            data = validation_scene(spec["cloud"], Path(tmp), args.resolution, args.cloud_size_mfp,
+                                    args.reference_samples, spec["generator"], spec["albedo"])
             scene_file = parse_scene(data)
             scene = build_render_scene(scene_file)
-            name = f"validation_{index}"
             # The key leaves out the VDB's temporary path: the cloud follows from the
             # scene's name (its index), the rest of the scene from the data.
             volumes = [{k: v for k, v in vol.items() if k != "vdb"} for vol in data["volumes"]]
@@ -260,7 +324,9 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             reference, seconds = converged_reference(scene, key, args.reference_samples, REFERENCE_SEED + index, out,
                                                      name)
             took = f"{seconds:.0f} s of rendering" if seconds is not None else "render time not kept"
-            print(f"{name}: reference {args.reference_samples} spp ({took})", flush=True)
+            print(f"{name}: {spec['generator']}{' (held out)' if spec['held_out'] else ''} cloud "
+                  f"{spec['cloud']}, albedo {spec['albedo']:g}: reference {args.reference_samples} spp ({took})",
+                  flush=True)
 
             cloud = reference[..., 3] > CLOUD_ALPHA
             cloud_exposures = flip_exposures(reference, cloud)
@@ -274,7 +340,8 @@ def bench_rpnn(args: argparse.Namespace) -> None:
                             relmse_cloud=relmse(image, reference, mask=cloud),
                             flip_cloud=hdr_flip(image, reference, mask=cloud),
                             flip_cloud_exposures=hdr_flip(image, reference, exposures=cloud_exposures),
-                            coverage=float(cloud.mean()))
+                            coverage=float(cloud.mean()),
+                            brightness=float(image[..., :3].mean() / max(reference[..., :3].mean(), 1e-30)))
 
             def path_tracer_rung(spp: int) -> RenderResult:
                 """The path tracer's ladder image at `spp` (the same image every call)."""
@@ -289,8 +356,14 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             pt_rows = rows[-len(pt_ladder):]
             noise = reference_noise(pt_rows, args.reference_samples)
             best_rpnn = (math.inf, None)  # (FLIP, image) of the best top-rung RPNN image
+            refused = {}
             for (path, model), model_name in zip(loaded, names):
-                check_domain(model, scene_file, scene)
+                try:
+                    check_domain(model, scene_file, scene)
+                except RpnnError as exc:  # e.g. an albedo outside the model's range
+                    refused[model_name] = exc.problem
+                    print(f"  {model_name} refuses {name}: {exc.problem}", flush=True)
+                    continue
                 weights = sum(p.numel() for p in model.network.parameters())
                 label = f"RPNN {model_name} ({weights / 1e3:.0f}k weights)"
                 render_rpnn(scene, model, 1, index, explicit_bounces=args.explicit_bounces)  # warm-up
@@ -312,10 +385,10 @@ def bench_rpnn(args: argparse.Namespace) -> None:
             # the first cannot inflate a speed-up (one during an RPNN image only lowers it).
             for row in pt_rows:
                 row["seconds"] = min(row["seconds"], path_tracer_rung(row["spp"]).seconds)
-            clouds.append({"scene": name, "reference_samples": args.reference_samples,
-                           "reference_noise_relmse": noise, "reference_noise_flip":
-                           reference_noise_flip(best_rpnn[1], path_traced, pt_ladder[-1], reference,
-                                                args.reference_samples)})
+            floor = (reference_noise_flip(best_rpnn[1], path_traced, pt_ladder[-1], reference, args.reference_samples)
+                     if best_rpnn[1] is not None else math.nan)
+            clouds.append({**spec, "reference_samples": args.reference_samples, "reference_noise_relmse": noise,
+                           "reference_noise_flip": floor, "refused": refused})
             print(f"  FLIP of the reference's own noise (estimate): {clouds[-1]['reference_noise_flip']:.4f}",
                   flush=True)
             _plot(rows, name, out / f"{name}.png")
@@ -328,6 +401,9 @@ def bench_rpnn(args: argparse.Namespace) -> None:
     print("\nmodel      weights  spp  relMSE (- ref. noise)  FLIP    cloud: relMSE  FLIP    seconds  speed-up vs PT "
           "(per cloud)  lowest FLIP (spp)  noise-free ref.  cloud's exposures (per cloud)")
     for m in summary["models"]:
+        if "spp" not in m:
+            print(f"{m['model']:<10} refused every cloud")
+            continue
         print(f"{m['model']:<10} {m['weights']:>7}  {m['spp']:>3}  {m['mean_relmse']:.4g} "
               f"({m['mean_relmse_without_reference_noise']:.2g})  {m['mean_flip']:.4f}  {m['mean_relmse_cloud']:.4g}  "
               f"{m['mean_flip_cloud']:.4f}  {m['mean_seconds']:7.2f}  "
@@ -336,6 +412,17 @@ def bench_rpnn(args: argparse.Namespace) -> None:
               f"{m['speedup_at_equal_measured_error']:.1f}x)"
               f"  {m['mean_lowest_flip']:.4f} ({m['lowest_flip_spp']})  {m['mean_lowest_flip_noise_free']:.4f}"
               f"  {' / '.join(f'{v:.4f}' for v in m['lowest_flip_cloud_exposures_per_cloud'])}")
+    print(f"\nper generator (targets: relMSE <= {RELMSE_TARGET}, lowest FLIP <= {FLIP_TARGET} on every cloud)")
+    print("model      generator            albedo  clouds  relMSE mean (max)   lowest FLIP mean (max)  brightness  "
+          "targets")
+    for m in summary["models"]:
+        for g in m["per_generator"]:
+            label = g["generator"] + (" (held out)" if g["held_out"] else "")
+            print(f"{m['model']:<10} {label:<20} {g['albedo']:>6g}  {g['clouds']:>6}  {g['mean_relmse']:.4g} "
+                  f"({g['max_relmse']:.4g})  {g['mean_lowest_flip']:.4f} ({g['max_lowest_flip']:.4f})"
+                  f"       {g['mean_brightness']:.3f}       {'met' if g['meets_targets'] else 'missed'}")
+        if m["refused"]:
+            print(f"{m['model']:<10} refused: {', '.join(m['refused'])}")
     floors = ", ".join(f"{c['scene']} {c['reference_noise_flip']:.4f}" for c in clouds)
     print(f"FLIP of the references' own noise (estimate): {floors}")
     print(f"default: {summary['default']} ({summary['default_reason']}); the renderer's default width is "
