@@ -31,8 +31,8 @@ DEMO_SAMPLES ?= 16
 
 demo: $(STAMP)
 	mkdir -p out
-	$(BIN)/python samples/make_demo_blend.py out/cumulus.blend
-	RPNN_BACKEND="$(CURDIR)/$(BIN)/rpnn" $(BIN)/python samples/render_rpnn.py --blend out/cumulus.blend \
+	$(BIN)/python samples/make_demo_blend.py out/demo.blend
+	RPNN_BACKEND="$(CURDIR)/$(BIN)/rpnn" $(BIN)/python samples/render_rpnn.py --blend out/demo.blend \
 		--method $(DEMO_METHOD) --samples $(DEMO_SAMPLES) --output out/demo.exr --preview out/demo.png
 
 extension: $(STAMP)

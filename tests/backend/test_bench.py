@@ -299,6 +299,24 @@ def test_bench_rpnn_end_to_end(tmp_path, capsys):
 
 
 @pytest.mark.bench
+def test_bench_rpnn_reports_each_generator_and_albedo(tmp_path, capsys):
+    out = tmp_path / "rpnn"
+    assert main(["bench", "rpnn", "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--clouds", "1",
+                 "--generators", "stratus,noise", "--albedos", "0.99,1", "--resolution", "8",
+                 "--reference-samples", "8", "--ladder", "1,2", "--pt-ladder", "2,4", "--threads", "2",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "bench_rpnn.json").read_text())
+    assert [(c["generator"], c["albedo"], c["held_out"]) for c in summary["clouds"]] == [
+        ("stratus", 0.99, False), ("stratus", 1.0, False), ("noise", 0.99, True), ("noise", 1.0, True)]
+    groups = summary["models"][0]["per_generator"]
+    assert [(g["generator"], g["albedo"], g["held_out"]) for g in groups] == [
+        (c["generator"], c["albedo"], c["held_out"]) for c in summary["clouds"]]
+    assert all(0.0 < g["mean_brightness"] < 10.0 for g in groups)
+    printed = capsys.readouterr().out
+    assert "noise (held out)" in printed and "validation_noise_0_albedo_1" in printed
+
+
+@pytest.mark.bench
 @pytest.mark.parametrize("slow_pass", [0, 1])
 def test_bench_rpnn_times_the_path_tracer_before_and_after_and_keeps_the_faster(tmp_path, monkeypatch, slow_pass):
     import rpnn.bench.rpnn as bench

@@ -173,9 +173,28 @@ def _stratus(resolution: int, seed: int, q: dict) -> np.ndarray:
     return _smoothstep(field / q["edge_softness"]).numpy()
 
 
+def _add_sphere(field: torch.Tensor, cx: float, cy: float, cz: float, radius: float) -> None:
+    """field = max(field, 1 - distance / radius) in place, on the box where that exceeds
+    -1 (the least a field starts at): the same as over the whole grid, far cheaper."""
+    n = field.shape[0]
+    box = []
+    for c in (cx, cy, cz):
+        lo = max(0, int(math.floor((c - 2.0 * radius + 1.0) * 0.5 * (n - 1))))
+        hi = min(n, int(math.ceil((c + 2.0 * radius + 1.0) * 0.5 * (n - 1))) + 1)
+        if lo >= hi:
+            return
+        box.append(slice(lo, hi))
+    axis = torch.linspace(-1.0, 1.0, n)
+    x, y, z = (axis[b] for b in box)
+    distance = torch.sqrt((x[:, None, None] - cx) ** 2 + (y[None, :, None] - cy) ** 2 + (z[None, None, :] - cz) ** 2)
+    region = field[box[0], box[1], box[2]]
+    field[box[0], box[1], box[2]] = torch.maximum(region, 1.0 - distance / radius)
+
+
 def _towering(resolution: int, seed: int, q: dict) -> np.ndarray:
     """A cumulus congestus: blobs stacked into a tall, tapering, slightly leaning tower
-    on a flat base; with `anvil` > 0 a flat spreading top (a cumulonimbus)."""
+    on a flat base, each topped by smaller billows (the cauliflower surface); with
+    `anvil` > 0 a flat spreading top (a cumulonimbus)."""
     rng = np.random.default_rng(seed)
     x, y, z = _coordinates(resolution)
     base = -0.85
@@ -186,8 +205,15 @@ def _towering(resolution: int, seed: int, q: dict) -> np.ndarray:
         radius = q["width"] * (1.0 - q["taper"] * t) * float(rng.uniform(0.7, 1.1))
         cx, cy = rng.normal(0.0, 0.35 * q["width"], 2) + lean * t
         cz = min(base + radius * 0.9 + t * (q["height"] - 1.6 * radius), base + q["height"] - radius)
-        distance = torch.sqrt((x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2)
-        field = torch.maximum(field, 1.0 - distance / radius)
+        _add_sphere(field, float(cx), float(cy), cz, radius)
+        for _ in range(q["billows"]):
+            d = rng.normal(size=3)
+            d[2] = abs(d[2]) + 0.3  # on the upper side
+            d /= np.linalg.norm(d)
+            small = radius * float(rng.uniform(0.3, 0.5))
+            centre = np.array([cx, cy, cz]) + d * (radius - 0.4 * small)
+            _add_sphere(field, float(centre[0]), float(centre[1]), min(float(centre[2]), base + q["height"] - small),
+                        small)
     if q["anvil"] > 0.0:
         top = base + q["height"]
         reach = q["width"] * (1.0 + 1.2 * q["anvil"])
@@ -277,6 +303,7 @@ GENERATORS: dict[str, Generator] = {g.name: g for g in [
         "width": Parameter(0.25, 0.4, 0.32, "blob radius at the base"),
         "blobs": Parameter(10, 30, 20, "number of blobs", integer=True),
         "taper": Parameter(0.0, 0.5, 0.3, "radius lost toward the top (fraction)"),
+        "billows": Parameter(0, 6, 3, "small blobs on the upper side of each blob", integer=True),
         "anvil": Parameter(0.0, 1.0, 0.0, "0: congestus; above: a flat top reaching (1 + 1.2 anvil) x width"),
         "noise_amplitude": Parameter(0.1, 0.4, 0.25, "erosion by fractal noise"),
         "noise_octaves": Parameter(3, 5, 5, "noise octaves", integer=True),
