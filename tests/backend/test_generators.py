@@ -10,7 +10,7 @@ import torch
 
 from rpnn.neural import datagen
 from rpnn.neural.datagen import BEFORE_GENERATORS, DatagenConfig, write_config
-from rpnn.volume.generators import GENERATORS, HELD_OUT, TRAINING_GENERATORS, split_generators
+from rpnn.volume.generators import GENERATORS, HELD_OUT, TRAINING_GENERATORS, lattice_noise, split_generators
 from rpnn.volume.procedural import cumulus, random_cloud_shape
 
 N = 48
@@ -62,6 +62,31 @@ def test_grids_are_deterministic_in_range_and_leave_torch_threads_alone(name):
         assert values.dtype == np.float32 and values.shape == (N,) * 3
         assert values.min() >= 0.0 and values.max() <= 1.0 and values.max() > 0.5
         assert not values[[0, -1]].any() and not values[:, [0, -1]].any() and not values[:, :, [0, -1]].any()
+
+
+@pytest.mark.parametrize("gradient", [False, True])
+def test_lattice_noise_is_fade_interpolated_value_or_gradient_noise(gradient):
+    # The one-grid_sample evaluation against the textbook sum over the 8 lattice corners.
+    points = np.random.default_rng(1).uniform(-3.0, 5.0, (50, 3))
+    got = lattice_noise(torch.from_numpy(points).float(), np.random.default_rng(2), gradient).numpy()
+    lo = np.floor(points.min(axis=0))
+    size = (np.floor((points - lo).max(axis=0)) + 2).astype(int)
+    rng = np.random.default_rng(2)
+    if gradient:
+        table = rng.normal(size=(*size, 3))
+        table /= np.linalg.norm(table, axis=-1, keepdims=True)
+    else:
+        table = rng.uniform(-1.0, 1.0, size)
+    for point, value in zip(points - lo, got):
+        base = np.floor(point).astype(int)
+        f = point - base
+        fade = f ** 3 * (f * (f * 6 - 15) + 10)
+        expected = 0.0
+        for corner in np.ndindex(2, 2, 2):
+            weight = np.prod(np.where(corner, fade, 1 - fade))
+            lattice = table[tuple(base + corner)]
+            expected += weight * (1.6 * lattice @ (f - corner) if gradient else lattice)
+        assert value == pytest.approx(expected, abs=2e-5)
 
 
 def test_parameters_outside_their_range_or_unknown_are_refused():

@@ -18,6 +18,7 @@ import torch
 
 from .procedural import CloudShape, cumulus
 
+
 @dataclass(frozen=True)
 class Parameter:
     low: float
@@ -72,8 +73,8 @@ class Generator:
         return self.make(resolution, int(rng.integers(1 << 31)), **parameters)
 
 
-def _finish(density: np.ndarray | torch.Tensor) -> np.ndarray:
-    out = np.clip(np.asarray(density, dtype=np.float32), 0.0, 1.0)
+def _finish(density: np.ndarray) -> np.ndarray:
+    out = np.clip(density.astype(np.float32), 0.0, 1.0)
     out[[0, -1], :, :] = 0.0
     out[:, [0, -1], :] = 0.0
     out[:, :, [0, -1]] = 0.0
