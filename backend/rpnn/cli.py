@@ -141,6 +141,10 @@ def _parser() -> argparse.ArgumentParser:
                          help="target relative 95%% half-width per point, e.g. 0.02 (default: fixed path count)")
     datagen.add_argument("--resolution", type=_positive_int, default=64, help="training cloud grid size")
     datagen.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
+    datagen.add_argument("--ray", metavar="ADDRESS",
+                         help="run the shards as tasks on the Ray cluster at ADDRESS (host:port, or auto: the "
+                              "one started on this machine); the same shards as without; needs the [cluster] "
+                              "extra (docs/cluster.md)")
 
     train = sub.add_parser("train", help="train an RPNN model on datagen shards",
                            description="Train the progressive-feeding network with Adam on the log loss. "

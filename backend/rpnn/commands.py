@@ -162,7 +162,12 @@ def datagen_command(args: argparse.Namespace) -> None:
                            resolution=args.resolution, relative_ci=args.relative_ci)
     try:
         with progress_reporter("bar", f"datagen {args.split}", args.shards, "shard") as progress:
-            written = generate(args.out, args.split, args.shards, config, progress)
+            if args.ray is None:
+                written = generate(args.out, args.split, args.shards, config, progress)
+            else:
+                from .cluster.ray_datagen import generate_on_ray
+
+                written = generate_on_ray(args.out, args.split, args.shards, config, args.ray, progress)
     except ValueError as exc:
         raise RpnnError(str(exc), "choose an empty output folder for new settings") from exc
     print(json.dumps({"out": str(args.out), "split": args.split, "shards": args.shards, "written": written}))

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from numba import njit
 from safetensors import safe_open
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
 from ..atomic import atomic_path
 from .descriptor import DescriptorConfig, compute_descriptor
@@ -203,13 +203,26 @@ def generate(folder: Path, split: str, shards: int, config: DatagenConfig,
     for index in range(shards):
         path = shard_path(folder, index)
         if not path.exists():
-            tensors = generate_shard(config, split, index)
-            with atomic_path(path) as tmp:
-                save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp), metadata={"split": split})
+            write_shard(path, encode_shard(generate_shard(config, split, index), split))
             written += 1
         if progress is not None:
             progress(index + 1, shards)
     return written
+
+
+def encode_shard(tensors: dict[str, torch.Tensor], split: str) -> bytes:
+    """A shard's safetensors file as bytes (what a Ray task returns; rpnn.cluster)."""
+    return save({k: v.contiguous() for k, v in tensors.items()}, metadata={"split": split})
+
+
+def write_shard(path: Path, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def missing_shards(folder: Path, shards: int) -> list[int]:
+    """The indices among 0..shards-1 without a shard file in `folder`."""
+    return [index for index in range(shards) if not shard_path(folder, index).exists()]
 
 
 def load_shards(folder: Path, levels: int | None = None) -> dict[str, torch.Tensor]:

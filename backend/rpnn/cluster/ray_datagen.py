@@ -1,0 +1,120 @@
+"""`rpnn datagen --ray`: each missing shard is one Ray task running the local
+generator (rpnn.neural.datagen.generate_shard) and returning the shard file's bytes;
+the driver writes each atomically as it arrives, so workers need no shared storage and
+a worker that dies mid-shard leaves nothing behind (Ray retries its task)."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+from typing import Any, Callable
+
+from ..errors import RpnnError
+from ..process import PACKAGE, kernel_cache_dir, set_threads, use_kernel_cache_of_these_sources
+
+RAY_FIX = "install the cluster extra (pip install './backend[cluster]', which brings ray 2.60), or drop --ray"
+RETRIES = 3  # re-runs of a shard whose worker or node died
+IN_FLIGHT_PER_CPU = 2  # submitted tasks per cluster CPU: keeps every CPU busy, bounds the driver's queue
+
+
+def import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise RpnnError("--ray needs Ray, which is not installed", RAY_FIX) from None
+    return ray
+
+
+def sources_digest() -> str:
+    """Names this version of the backend's sources (the kernel cache's folder name)."""
+    return kernel_cache_dir(PACKAGE).name
+
+
+def shard_task(config: Any, split: str, index: int, digest: str, threads: int) -> bytes:
+    """The body of one Ray task: the shard file's bytes, computed as the local run does."""
+    use_kernel_cache_of_these_sources()  # before the kernels' module is imported in this worker
+    if sources_digest() != digest:
+        raise RpnnError(f"a Ray worker runs other rpnn sources ({sources_digest()}) than the driver ({digest})",
+                        "install the same rpnn backend on every node of the cluster")
+    set_threads(threads)
+    from ..neural.datagen import encode_shard, generate_shard
+
+    return encode_shard(generate_shard(config, split, index), split)
+
+
+def connect(ray: Any, address: str) -> bool:
+    """Join the Ray cluster at `address` ('auto': the one started on this machine);
+    returns whether this call joined it (and so should leave it). A process already in a
+    cluster (a test's, a benchmark's) stays in that one."""
+    if ray.is_initialized():
+        return False
+    try:
+        ray.init(address=address, logging_level="WARNING")
+    except (ConnectionError, ValueError, RuntimeError) as exc:
+        raise RpnnError(f"cannot join the Ray cluster at '{address}' ({str(exc).splitlines()[0]})",
+                        "start one with `ray start --head` (docs/cluster.md) and pass its address, "
+                        "or `auto` on one of its machines") from None
+    return True
+
+
+def generate_on_ray(folder: Path, split: str, shards: int, config: Any, address: str,
+                    progress: Callable[[int, int], None] | None = None, threads_per_shard: int = 1) -> int:
+    """rpnn.neural.datagen.generate with the missing shards as Ray tasks of
+    `threads_per_shard` CPUs each; the same files, bit for bit. Returns how many were
+    written."""
+    from ..neural.datagen import missing_shards, shard_path, write_config, write_shard
+
+    ray = import_ray()
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_config(folder, config)
+    todo = missing_shards(folder, shards)
+    done = shards - len(todo)
+    if progress is not None:
+        progress(done, shards)
+    if not todo:
+        return 0
+    joined = connect(ray, address)
+    pending: dict[Any, int] = {}
+    try:
+        task = ray.remote(num_cpus=threads_per_shard, max_retries=RETRIES)(shard_task)
+        window = max(1, IN_FLIGHT_PER_CPU * int(ray.cluster_resources().get("CPU", 1)) // threads_per_shard)
+        digest = sources_digest()
+        queue = iter(todo)
+
+        def submit(index: int) -> None:
+            pending[task.remote(config, split, index, digest, threads_per_shard)] = index
+
+        for index in itertools.islice(queue, window):
+            submit(index)
+        while pending:
+            (ready,), _ = ray.wait(list(pending), num_returns=1)
+            index = pending.pop(ready)
+            write_shard(shard_path(folder, index), _result(ray, ready, split, index))
+            del ready  # the shard's bytes leave the object store
+            done += 1
+            if progress is not None:
+                progress(done, shards)
+            index = next(queue, None)
+            if index is not None:
+                submit(index)
+    finally:
+        for ref in pending:  # a cancel or a failed shard: stop the rest
+            ray.cancel(ref, force=True)
+        if joined:
+            ray.shutdown()
+    return len(todo)
+
+
+def _result(ray: Any, ref: Any, split: str, index: int) -> bytes:
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        if isinstance(exc.cause, RpnnError):
+            raise exc.cause from None
+        raise
+    except ray.exceptions.WorkerCrashedError as exc:
+        raise RpnnError(f"{split} shard {index}: its Ray worker died (tried {RETRIES + 1} "
+                        f"time{'s' if RETRIES else ''}; {str(exc).splitlines()[0]})",
+                        "check the workers' memory and logs (`ray logs`); rerun the same command to resume "
+                        "(finished shards are kept)") from None
