@@ -167,6 +167,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--threads", type=_positive_int, default=1,
                        help="CPU threads (default 1: faster than more for the shipped network sizes; "
                             "run several trainings at once instead, as samples/train_models.sh does)")
+    train.add_argument("--dist-backend", choices=("gloo", "nccl"),
+                       help="under torchrun (several data-parallel processes, docs/cluster.md): the "
+                            "torch.distributed backend (default: nccl with CUDA GPUs, else gloo)")
 
     calibrate = sub.add_parser("calibrate", help="fit a model's out-of-distribution detector on its training data",
                                description="Fit the training-descriptor distribution that lets the RPNN renderer "

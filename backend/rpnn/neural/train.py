@@ -17,6 +17,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from ..atomic import atomic_path
+from ..cluster.distributed import Processes, join, leave
 from ..process import set_threads
 from .datagen import load_shards
 from .descriptor import DescriptorConfig
@@ -69,14 +70,14 @@ def learning_rate(step: int, total_steps: int, initial: float, final: float) -> 
     return final + 0.5 * (initial - final) * (1.0 + math.cos(math.pi * progress))
 
 
-def _evaluate(network: RadiancePredictor, data: dict, batch: int) -> float:
+def _evaluate(network: RadiancePredictor, data: dict, batch: int, device: torch.device) -> float:
     network.eval()
     total = 0.0
     with torch.no_grad():
         for start in range(0, len(data["target"]), batch):
             sl = slice(start, start + batch)
-            output = network(data["densities"][sl].float(), data["gamma"][sl])
-            total += float(log_loss(output, data["target"][sl])) * len(data["target"][sl])
+            output = network(data["densities"][sl].float().to(device), data["gamma"][sl].to(device))
+            total += float(log_loss(output, data["target"][sl].to(device))) * len(data["target"][sl])
     network.train()
     return total / len(data["target"])
 
@@ -126,6 +127,10 @@ def _save_final(out: Path, network: RadiancePredictor, args: argparse.Namespace,
                ModelFile(network, DescriptorConfig(args.levels, datagen["base_spacing_mfp"]), domain, info, ood[0]))
 
 
+def _silent(*args: object, **kwargs: object) -> None:
+    """print() for the processes other than the first of a distributed training."""
+
+
 def calibrate_command(args: argparse.Namespace) -> None:
     """Fit (or refit) a trained model's out-of-distribution detector on its data."""
     from .model_io import load_model
@@ -146,7 +151,18 @@ def calibrate_command(args: argparse.Namespace) -> None:
 
 
 def train_command(args: argparse.Namespace) -> None:
+    """Train in this process, or as one of the data-parallel processes torchrun started
+    (rpnn.cluster.distributed)."""
     set_threads(args.threads)
+    processes = join(args.dist_backend)
+    try:
+        _train(args, processes)
+    finally:
+        leave(processes)
+
+
+def _train(args: argparse.Namespace, processes: Processes) -> None:
+    say = print if processes.leader else _silent
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     try:
@@ -173,7 +189,7 @@ def train_command(args: argparse.Namespace) -> None:
                 "learning_rate": args.learning_rate, "final_learning_rate": args.final_learning_rate,
                 "seed": args.seed, "data": str(args.data), "validation": str(args.validation)}
     torch.manual_seed(args.seed)
-    network = RadiancePredictor(NetworkConfig(args.levels, args.width))
+    network = RadiancePredictor(NetworkConfig(args.levels, args.width)).to(processes.device)
     optimizer = torch.optim.Adam(network.parameters(), lr=args.learning_rate)
     checkpoint = out / "checkpoint.json"
     history: list[dict] = []
@@ -187,11 +203,13 @@ def train_command(args: argparse.Namespace) -> None:
         _restore_optimizer(optimizer, {k: v for k, v in tensors.items() if k.startswith("adam.")},
                            saved["param_groups"])
         history = saved["history"]
-        print(f"resuming after epoch {history[-1]['epoch'] if history else 0}", flush=True)
+        say(f"resuming after epoch {history[-1]['epoch'] if history else 0}", flush=True)
+    processes.check_same(len(history), f"the processes found different checkpoints in '{out}'",
+                         "give every process the same output folder (shared storage)")
     floor = noise_floor(validation["target"], validation["half_width"])
-    ood = fit_ood(data, validation)
+    ood = fit_ood(data, validation) if processes.leader else None
     n = len(data["target"])
-    print(f"{n} training and {len(validation['target'])} validation samples; network {args.levels} levels x "
+    say(f"{n} training and {len(validation['target'])} validation samples; network {args.levels} levels x "
           f"{args.width} wide, {sum(p.numel() for p in network.parameters())} weights; "
           f"validation noise floor {floor:.4g}", flush=True)
     started = time.perf_counter()
@@ -204,30 +222,40 @@ def train_command(args: argparse.Namespace) -> None:
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(step, args.epochs * steps_per_epoch, args.learning_rate,
                                             args.final_learning_rate)
-            batch = order[start:start + args.batch]
+            whole = order[start:start + args.batch]
+            batch = processes.slice_of(whole)
             optimizer.zero_grad(set_to_none=True)
-            loss = log_loss(network(data["densities"][batch].float(), data["gamma"][batch]), data["target"][batch])
-            loss.backward()
+            if len(batch):
+                loss = log_loss(network(data["densities"][batch].float().to(processes.device),
+                                        data["gamma"][batch].to(processes.device)),
+                                data["target"][batch].to(processes.device))
+                loss.backward()
+                running += float(loss.detach()) * len(batch)
+            processes.sum_gradients(network, len(batch) / len(whole))
             optimizer.step()
-            running += float(loss.detach()) * len(batch)
+        running = processes.total(running)
         seconds = elapsed_before + time.perf_counter() - started
-        record = {"epoch": epoch, "train_loss": running / n, "validation_loss": _evaluate(network, validation,
-                                                                                         4 * args.batch),
+        record = {"epoch": epoch, "train_loss": running / n,
+                  "validation_loss": _evaluate(network, validation, 4 * args.batch, processes.device),
                   "seconds": seconds}
         history.append(record)
-        tensors = {f"net.{k}": v for k, v in network.state_dict().items()}
-        adam, groups = _optimizer_tensors(optimizer)
-        tensors.update(adam)
-        _atomic_save_tensors(tensors, out / "checkpoint.safetensors")
-        _atomic_write_json({"settings": settings, "history": history, "param_groups": groups}, checkpoint)
         best = min(history, key=lambda h: h["validation_loss"])
-        if best is record:  # keep the model of the best validation loss, not the last (overfitted) one
-            _save_final(out, network, args, datagen, settings, record, n, len(validation["target"]), floor, ood)
-        print(f"epoch {epoch:4d}  train {record['train_loss']:.5g}  validation {record['validation_loss']:.5g}  "
+        if processes.leader:
+            tensors = {f"net.{k}": v for k, v in network.state_dict().items()}
+            adam, groups = _optimizer_tensors(optimizer)
+            tensors.update(adam)
+            _atomic_save_tensors(tensors, out / "checkpoint.safetensors")
+            _atomic_write_json({"settings": settings, "history": history, "param_groups": groups}, checkpoint)
+            if best is record:  # keep the model of the best validation loss, not the last (overfitted) one
+                _save_final(out, network, args, datagen, settings, record, n, len(validation["target"]), floor,
+                            ood)
+        say(f"epoch {epoch:4d}  train {record['train_loss']:.5g}  validation {record['validation_loss']:.5g}  "
               f"({seconds / 60:.1f} min){'  *best' if best is record else ''}", flush=True)
-        if args.minutes is not None and (time.perf_counter() - started) / 60 >= args.minutes:
-            print(f"stopping after {args.minutes} minutes; run again to resume", flush=True)
+        if processes.leader_says(args.minutes is not None and (time.perf_counter() - started) / 60 >= args.minutes):
+            say(f"stopping after {args.minutes} minutes; run again to resume", flush=True)
             break
+    if not processes.leader:
+        return
     best = min(history, key=lambda h: h["validation_loss"])
     plot_loss(history, floor, out / "loss.png")
     print(json.dumps({"model": str(out / "model.safetensors"), "validation_loss": best["validation_loss"],
