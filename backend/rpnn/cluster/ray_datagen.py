@@ -5,7 +5,9 @@ a worker that dies mid-shard leaves nothing behind (Ray retries its task)."""
 
 from __future__ import annotations
 
+import functools
 import itertools
+import socket
 from pathlib import Path
 from typing import Any, Callable
 
@@ -14,6 +16,7 @@ from ..process import PACKAGE, kernel_cache_dir, set_threads, use_kernel_cache_o
 
 RAY_FIX = "install the cluster extra (pip install './backend[cluster]', which brings ray 2.60), or drop --ray"
 RETRIES = 3  # re-runs of a shard whose worker or node died
+CONNECT_SECONDS = 10
 IN_FLIGHT_PER_CPU = 2  # submitted tasks per cluster CPU: keeps every CPU busy, bounds the driver's queue
 
 
@@ -25,8 +28,10 @@ def import_ray() -> Any:
     return ray
 
 
+@functools.cache
 def sources_digest() -> str:
-    """Names this version of the backend's sources (the kernel cache's folder name)."""
+    """Names the version of the backend's sources this process loaded (the kernel cache's
+    folder name)."""
     return kernel_cache_dir(PACKAGE).name
 
 
@@ -48,13 +53,29 @@ def connect(ray: Any, address: str) -> bool:
     cluster (a test's, a benchmark's) stays in that one."""
     if ray.is_initialized():
         return False
+    fix = ("start one with `ray start --head` (docs/cluster.md) and pass its address, or `auto` on one of its "
+           "machines")
     try:
+        if not address.startswith("ray://"):  # Ray Client addresses are not the cluster's own
+            _check_answers(address, fix)
         ray.init(address=address, logging_level="WARNING")
     except (ConnectionError, ValueError, RuntimeError) as exc:
-        raise RpnnError(f"cannot join the Ray cluster at '{address}' ({str(exc).splitlines()[0]})",
-                        "start one with `ray start --head` (docs/cluster.md) and pass its address, "
-                        "or `auto` on one of its machines") from None
+        raise RpnnError(f"cannot join the Ray cluster at '{address}' ({str(exc).splitlines()[0]})", fix) from None
     return True
+
+
+def _check_answers(address: str, fix: str) -> None:
+    """Fail fast where no cluster listens: ray.init retries a dead address for minutes."""
+    from ray._private.services import canonicalize_bootstrap_address_or_die  # Ray's reading of auto, RAY_ADDRESS
+
+    gcs = canonicalize_bootstrap_address_or_die(address)
+    host, port = gcs.rsplit(":", 1)
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_SECONDS).close()
+    except OSError as exc:
+        raise RpnnError(f"no Ray cluster answers at {gcs} (--ray {address}: {exc.strerror or exc})",
+                        f"{fix}; for a cluster bound to 127.0.0.1 set RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 here "
+                        "too") from None
 
 
 def generate_on_ray(folder: Path, split: str, shards: int, config: Any, address: str,

@@ -210,8 +210,8 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
     ood = fit_ood(data, validation) if processes.leader else None
     n = len(data["target"])
     say(f"{n} training and {len(validation['target'])} validation samples; network {args.levels} levels x "
-          f"{args.width} wide, {sum(p.numel() for p in network.parameters())} weights; "
-          f"validation noise floor {floor:.4g}", flush=True)
+        f"{args.width} wide, {sum(p.numel() for p in network.parameters())} weights; "
+        f"validation noise floor {floor:.4g}", flush=True)
     started = time.perf_counter()
     elapsed_before = history[-1]["seconds"] if history else 0.0
     steps_per_epoch = math.ceil(n / args.batch)
@@ -250,7 +250,7 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
                 _save_final(out, network, args, datagen, settings, record, n, len(validation["target"]), floor,
                             ood)
         say(f"epoch {epoch:4d}  train {record['train_loss']:.5g}  validation {record['validation_loss']:.5g}  "
-              f"({seconds / 60:.1f} min){'  *best' if best is record else ''}", flush=True)
+            f"({seconds / 60:.1f} min){'  *best' if best is record else ''}", flush=True)
         if processes.leader_says(args.minutes is not None and (time.perf_counter() - started) / 60 >= args.minutes):
             say(f"stopping after {args.minutes} minutes; run again to resume", flush=True)
             break
