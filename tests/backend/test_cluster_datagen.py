@@ -3,6 +3,7 @@ and ends: the same shards as the local run, resumed, a killed worker's shard ret
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -79,7 +80,15 @@ def _running_shard_task() -> int | None:
     return None
 
 
+def _no_shard_task_running() -> None:
+    deadline = time.monotonic() + 30
+    while _running_shard_task() is not None:  # e.g. a cancelled task's worker, still being ended
+        assert time.monotonic() < deadline, "a shard task outlived its command"
+        time.sleep(0.05)
+
+
 def _kill_a_worker_mid_shard(folder: Path, errors: list) -> tuple[threading.Thread, int]:
+    _no_shard_task_running()  # so the task found below is this run's
     driver = threading.Thread(target=lambda: errors.extend(_run_catching(folder)))
     driver.start()
     deadline = time.monotonic() + 60
@@ -135,3 +144,35 @@ def test_rpnn_imports_and_runs_without_ray():
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     assert "--ray ADDRESS" in run.stdout
+
+
+@pytest.mark.process
+def test_an_address_without_a_cluster_fails_fast(tmp_path):
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    started = time.monotonic()
+    run = subprocess.run([sys.executable, "-m", "rpnn.cli", "datagen", str(tmp_path / "out"), "--shards", "1",
+                          "--ray", f"127.0.0.1:{port}"], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
+    assert run.returncode == 2 and "no Ray cluster answers at" in run.stderr and "ray start --head" in run.stderr
+    assert time.monotonic() - started < 60  # ray.init alone retries for minutes
+    assert not list((tmp_path / "out").glob("shard_*"))
+
+
+@pytest.mark.faults
+def test_sigterm_cancels_the_shards_and_exits_130(ray_cluster, tmp_path):
+    """The command joins the test's cluster from another process, as on a real cluster."""
+    address = ray_cluster.get_runtime_context().gcs_address
+    driver = subprocess.Popen([sys.executable, "-m", "rpnn.cli", "datagen", str(tmp_path), "--shards", "50",
+                               "--points-per-shard", "48", "--resolution", "24", "--ray", address],
+                              stderr=subprocess.PIPE, text=True, env={**os.environ, **LOOPBACK_ONLY})
+    deadline = time.monotonic() + 90
+    while _running_shard_task() is None:
+        assert time.monotonic() < deadline and driver.poll() is None, "no shard task started"
+        time.sleep(0.05)
+    driver.send_signal(signal.SIGTERM)
+    assert driver.wait(30) == 130
+    assert "rpnn: cancelled" in driver.stderr.read()
+    _no_shard_task_running()  # its tasks were cancelled, not left running
+    assert all(not name.startswith(".") for name in _files(tmp_path))

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import functools
 import itertools
+import signal
 import socket
+import threading
 from pathlib import Path
 from typing import Any, Callable
 
@@ -58,7 +60,10 @@ def connect(ray: Any, address: str) -> bool:
     try:
         if not address.startswith("ray://"):  # Ray Client addresses are not the cluster's own
             _check_answers(address, fix)
+        terminate = signal.getsignal(signal.SIGTERM)
         ray.init(address=address, logging_level="WARNING")
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, terminate)  # ray.init's exits at once; ours cancels (exit 130)
     except (ConnectionError, ValueError, RuntimeError) as exc:
         raise RpnnError(f"cannot join the Ray cluster at '{address}' ({str(exc).splitlines()[0]})", fix) from None
     return True
