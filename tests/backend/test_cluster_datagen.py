@@ -45,6 +45,7 @@ def _files(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir())
 
 
+@pytest.mark.process  # starts a Ray cluster: its processes, ~10 s
 def test_ray_shards_equal_the_local_shards_and_finished_ones_are_kept(ray_cluster, tmp_path, capsys):
     generate(tmp_path / "local", "validation", 3, TINY)  # numba's threads over the points; Ray: one per shard
     on_ray = tmp_path / "ray"
