@@ -62,6 +62,7 @@ def render_command(args: argparse.Namespace) -> None:
     outputs = {"-o": args.output, "--preview": args.preview}
     inputs = {"the scene file": args.scene,
               **{f"the VDB of volumes[{i}]": spec.vdb for i, spec in enumerate(scene_file.volumes)},
+              "the sky map": scene_file.sky_map,
               **(_model_files(args.model) if method == "rpnn" and args.model is not None else {})}
     check_outputs(outputs, inputs)
     set_threads(args.threads)

@@ -11,7 +11,9 @@ uses only Cycles' own semantics:
   Scatter (MIE, diameter) + Volume Absorption for Mie, with sigma_t = Density and
   sigma_s = albedo x Density in both;
 - suns: SUN lamps, local -Z along the travel direction, energy x colour = irradiance;
-- sky: constant World background;
+- sky: constant World background, or the map as an Environment Texture
+  (equirectangular, Closest interpolation: constant over a pixel as in our tracer)
+  behind a Mapping node (Point, Rotation Z = sky.rotation), Strength = sky.strength;
 - camera: the same framing fields; box pixel filter of width 1 so a pixel averages
   over its square like our tracer; no denoising, no adaptive sampling, no clamping.
 
@@ -122,15 +124,33 @@ def _add_sun(scene: bpy.types.Scene, sun: schema.Sun, index: int) -> None:
     scene.collection.objects.link(obj)
 
 
-def _set_world(scene: bpy.types.Scene, radiance: tuple[float, float, float]) -> None:
+def _set_world(scene: bpy.types.Scene, sky: schema.Sky, base: Path) -> None:
     world = bpy.data.worlds.new("sky")
     world.use_nodes = True
+    scene.world = world
     background = world.node_tree.nodes["Background"]
+    if sky.map:
+        path = Path(sky.map) if Path(sky.map).is_absolute() else base / sky.map
+        tree = world.node_tree
+        texture = tree.nodes.new("ShaderNodeTexEnvironment")
+        texture.image = bpy.data.images.load(str(path), check_existing=True)
+        texture.image.colorspace_settings.name = "Non-Color"
+        texture.interpolation = "Closest"
+        texture.projection = "EQUIRECTANGULAR"
+        coordinates = tree.nodes.new("ShaderNodeTexCoord")
+        mapping = tree.nodes.new("ShaderNodeMapping")
+        mapping.vector_type = "POINT"
+        mapping.inputs["Rotation"].default_value = (0.0, 0.0, sky.rotation)
+        tree.links.new(coordinates.outputs["Generated"], mapping.inputs["Vector"])
+        tree.links.new(mapping.outputs["Vector"], texture.inputs["Vector"])
+        tree.links.new(texture.outputs["Color"], background.inputs["Color"])
+        background.inputs["Strength"].default_value = sky.strength
+        return
+    radiance = sky.radiance
     strength = max(radiance)
     background.inputs["Color"].default_value = ([c / strength for c in radiance] + [1.0]
                                                 if strength > 0 else (0.0, 0.0, 0.0, 1.0))
     background.inputs["Strength"].default_value = strength
-    scene.world = world
 
 
 def _add_camera(scene: bpy.types.Scene, cam: schema.Camera) -> None:
@@ -156,8 +176,10 @@ def _add_camera(scene: bpy.types.Scene, cam: schema.Camera) -> None:
     scene.render.pixel_aspect_x, scene.render.pixel_aspect_y = cam.pixel_aspect
 
 
-def build(scene_file: dict, samples: int, seed: int, max_bounces: int, threads: int) -> bpy.types.Scene:
-    """A Cycles scene from a decoded scene file (validated here; VDB paths as given)."""
+def build(scene_file: dict, samples: int, seed: int, max_bounces: int, threads: int,
+          base: Path | None = None) -> bpy.types.Scene:
+    """A Cycles scene from a decoded scene file (validated here; VDB paths as given, a
+    relative sky map against `base`, the working directory without one)."""
     try:
         source = schema.parse_scene(scene_file)
     except schema.SceneFormatError as exc:
@@ -167,7 +189,7 @@ def build(scene_file: dict, samples: int, seed: int, max_bounces: int, threads: 
         _add_volume(scene, volume, i)
     for i, sun in enumerate(source.suns):
         _add_sun(scene, sun, i)
-    _set_world(scene, source.sky.radiance)
+    _set_world(scene, source.sky, base or Path.cwd())
     _add_camera(scene, source.camera)
     scene.render.engine = "CYCLES"
     cycles = scene.cycles
@@ -226,7 +248,7 @@ def main(argv: list[str]) -> None:
         scene_file = schema.loads(schema.read_text(Path(args.scene)))
     except schema.SceneFormatError as exc:
         raise SystemExit(str(exc)) from exc
-    scene = build(scene_file, args.samples, args.seed, args.max_bounces, args.threads)
+    scene = build(scene_file, args.samples, args.seed, args.max_bounces, args.threads, Path(args.scene).parent)
     use_artist_settings(scene, args.denoise, args.adaptive)
     if args.save_blend:
         bpy.ops.wm.save_as_mainfile(filepath=args.save_blend)

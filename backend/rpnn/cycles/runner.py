@@ -32,13 +32,15 @@ def blender_command() -> list[str]:
 
 
 def resolved_scene_json(scene: SceneFile) -> dict:
-    """The scene file with absolute VDB paths, as the Blender script reads it."""
+    """The scene file with absolute VDB and sky map paths, as the Blender script reads it."""
     try:
         source = schema.read_scene(scene.path)
     except schema.SceneFormatError as exc:
         raise RpnnError(exc.problem, exc.fix) from exc
     for volume, spec in zip(source.volumes, scene.volumes):
         volume.vdb = os.fspath(spec.vdb.resolve())
+    if scene.sky_map is not None:
+        source.sky.map = os.fspath(scene.sky_map.resolve())
     return schema.to_dict(source)
 
 

@@ -12,17 +12,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import torch
 
 from ..camera import Camera
+from ..environment import EnvironmentMap, environment_bytes, load_environment_map, pack_environment
 from ..lights import pack_suns
 from ..phase import henyey_greenstein, mie_fit
 from ..volume.grid import Medium
 from ..errors import RpnnError
 from ..volume.vdb import BYTES_PER_VOXEL, format_bytes, read_float_grid
 from .format import PhaseSpec, SceneFile, VolumeSpec
+from .schema import MAX_LIGHT
 
 
 def object_space_density_factor(object_to_world: np.ndarray) -> float:
@@ -114,8 +117,9 @@ class RenderScene:
 
     media: list[Medium]
     suns: np.ndarray  # packed rows, see rpnn.lights
-    sky: np.ndarray  # RGB radiance
+    sky: np.ndarray  # RGB radiance of a uniform sky (black with a map)
     camera: Camera
+    environment: EnvironmentMap | None = None  # the sky as a map
 
     def kernel_arguments(self) -> tuple:
         """(values, majorants, rows, suns, sky) as the numba kernels take them."""
@@ -125,18 +129,29 @@ class RenderScene:
         values = tuple(m.values.cpu().numpy() for m in self.media)
         majorants = tuple(m.majorant.cpu().numpy() for m in self.media)
         rows = np.array([m.packed() for m in self.media]).reshape(len(self.media), -1)
-        return values, majorants, rows, self.suns, np.asarray(self.sky, dtype=np.float64)
+        return values, majorants, rows, self.suns, self.packed_sky
+
+    @cached_property
+    def packed_sky(self) -> np.ndarray:
+        """The sky as the kernels take it (rpnn.environment), packed once."""
+        return pack_environment(self.sky, self.environment)
 
 
 def build_render_scene(scene: SceneFile, device: str | torch.device = "cpu",
                        max_memory_gib: float | None = None, method: str = "path_trace") -> RenderScene:
-    """Load every volume of `scene`; the image rendered by `method` and the grids
-    together must fit in memory_limit(max_memory_gib)."""
+    """Load every volume of `scene` and its sky map; the image rendered by `method`, the
+    grids and the map together must fit in memory_limit(max_memory_gib)."""
     limit = memory_limit(max_memory_gib)
     remaining = None if limit is None else limit - check_image_memory(scene.camera, limit, method)
+    environment = None
+    if scene.sky_map is not None:
+        environment = load_environment_map(scene.sky_map, scene.sky_strength, scene.sky_rotation, MAX_LIGHT,
+                                           remaining, MEMORY_FIX)
+        if remaining is not None:
+            remaining -= environment_bytes(*environment.pixels.shape[1::-1])
     media = []
     for i, spec in enumerate(scene.volumes):
         media.append(load_medium(spec, i, device, remaining))
         if remaining is not None:
             remaining -= media[-1].values.numel() * BYTES_PER_VOXEL
-    return RenderScene(media, pack_suns(scene.suns), scene.sky_radiance, scene.camera)
+    return RenderScene(media, pack_suns(scene.suns), scene.sky_radiance, scene.camera, environment)

@@ -48,6 +48,9 @@ class SceneFile:
     sky_radiance: np.ndarray
     camera: Camera
     render: RenderSettings = field(default_factory=RenderSettings)
+    sky_map: Path | None = None  # equirectangular EXR (then sky_radiance is black)
+    sky_strength: float = 1.0
+    sky_rotation: float = 0.0
 
 
 def load_scene_file(path: Path) -> SceneFile:
@@ -73,15 +76,21 @@ def parse_scene(data: Any, path: Path | None = None) -> SceneFile:
 def _scene_file(scene: schema.Scene, path: Path | None) -> SceneFile:
     base = path.parent if path is not None else Path.cwd()
     volumes = [_volume(v, i, base) for i, v in enumerate(scene.volumes)]
+    sky_map = _resolve(scene.sky.map, base) if scene.sky.map else None
     return SceneFile(path, volumes, [_sun(s) for s in scene.suns], np.array(scene.sky.radiance, dtype=np.float64),
-                     _camera(scene.camera), scene.render)
+                     _camera(scene.camera), scene.render, sky_map, scene.sky.strength, scene.sky.rotation)
+
+
+def _resolve(name: str, base: Path) -> Path:
+    """A file named in the scene: relative paths resolve against the scene file's folder."""
+    path = Path(name)
+    return path if path.is_absolute() else base / path
 
 
 def _volume(volume: schema.Volume, index: int, base: Path) -> VolumeSpec:
-    vdb = Path(volume.vdb)
     return VolumeSpec(
         name=volume.name or f"volumes[{index}]",
-        vdb=vdb if vdb.is_absolute() else base / vdb,
+        vdb=_resolve(volume.vdb, base),
         grid=volume.grid,
         index_to_world=np.array(volume.index_to_world, dtype=np.float64),
         density=volume.density,

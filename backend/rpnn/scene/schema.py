@@ -20,7 +20,9 @@ from pathlib import Path
 from typing import Any
 
 FORMAT_NAME = "rpnn-scene"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# The oldest version read: version 2 added sky.map, sky.strength and sky.rotation.
+OLDEST_VERSION = 1
 METHODS = ("path_trace", "rpnn")
 DEFAULT_MAX_BOUNCES = 256
 
@@ -64,7 +66,7 @@ def _shown(value: Any) -> str:
 
 
 def _number_text(x: float) -> str:
-    special = {MAX_SEED: "2^63 - 1", MAX_COUNT: "2^31 - 1", math.pi: "π"}
+    special = {MAX_SEED: "2^63 - 1", MAX_COUNT: "2^31 - 1", math.pi: "π", 2 * math.pi: "2π", -2 * math.pi: "-2π"}
     if x in special and not isinstance(x, bool):
         return special[x]
     if isinstance(x, float) and abs(x) >= 1e6:
@@ -327,6 +329,17 @@ class Sun:
 class Sky:
     SECTION = "sky"
     radiance: tuple = _spec(Vector(3, Number(0.0, MAX_LIGHT)), (0.0, 0.0, 0.0))
+    map: str = _spec(Text(), "", default_text="none")
+    strength: float = _spec(Number(0.0, MAX_LIGHT), 1.0)
+    rotation: float = _spec(Number(-2 * math.pi, 2 * math.pi), 0.0)
+
+    def check(self, where: str) -> None:
+        if self.map and max(self.radiance) > 0.0:
+            _fail(f"{where}.map", "is given with a nonzero sky.radiance: the sky is one or the other",
+                  "remove sky.radiance (the map is the sky), or remove sky.map for a uniform sky")
+        if not self.map and (self.strength != 1.0 or self.rotation != 0.0):
+            _fail(f"{where}.{'strength' if self.strength != 1.0 else 'rotation'}", "applies to sky.map, which is not "
+                  "given", "add sky.map (an equirectangular EXR), or scale sky.radiance instead")
 
 
 @dataclass(kw_only=True)
@@ -360,7 +373,7 @@ class Scene:
     SECTION = ""
     # A file must state both (parse_scene checks them first); code constructing a Scene need not.
     format: str = _spec(Text((FORMAT_NAME,)), FORMAT_NAME, default_text="required")
-    version: int = _spec(Integer(FORMAT_VERSION, FORMAT_VERSION), FORMAT_VERSION, default_text="required")
+    version: int = _spec(Integer(OLDEST_VERSION, FORMAT_VERSION), FORMAT_VERSION, default_text="required")
     volumes: list = _spec(Many(Volume, minimum=1))
     suns: list = _spec(Many(Sun), factory=list, default_text="none")
     sky: Sky = _spec(Nested(Sky), factory=Sky, default_text="black")
@@ -368,6 +381,9 @@ class Scene:
     render: Render = _spec(Nested(Render), factory=Render, default_text="defaults below")
 
     def check(self, where: str) -> None:
+        if self.version < 2 and self.sky != Sky(radiance=self.sky.radiance):
+            raise SceneFormatError("scene file: 'sky.map', 'sky.strength' and 'sky.rotation' need version 2 of the "
+                                   f"format (the file says version {self.version})", "set \"version\": 2")
         for channel, name in enumerate("RGB"):
             total = sum(s.irradiance[channel] for s in self.suns) + self.sky.radiance[channel]
             if total > MAX_LIGHT:
@@ -431,9 +447,9 @@ def parse_scene(data: Any) -> Scene:
         raise SceneFormatError(f"scene file: 'format' is {_shown(data.get('format'))}, expected '{FORMAT_NAME}'",
                                "this is not an RPNN scene file; export one with the Blender add-on")
     version = data.get("version")
-    if isinstance(version, bool) or version != FORMAT_VERSION:
-        raise SceneFormatError(f"scene file: unknown version {_shown(version)} (this backend reads version "
-                               f"{FORMAT_VERSION})",
+    if isinstance(version, bool) or not isinstance(version, int) or not OLDEST_VERSION <= version <= FORMAT_VERSION:
+        raise SceneFormatError(f"scene file: unknown version {_shown(version)} (this backend reads versions "
+                               f"{OLDEST_VERSION} to {FORMAT_VERSION})",
                                "re-export the scene with a matching add-on, or update the backend")
     return _parse_object(Scene, data, "")
 

@@ -9,9 +9,10 @@ import math
 
 from numba import njit
 
-from ..phase import PHASE_PARAMS, phase_sample_direction
+from ..environment import environment_has_map, environment_is_black, environment_radiance
+from ..phase import PHASE_PARAMS, phase_eval, phase_sample_direction
 from ..volume.grid import ALBEDO_START, PHASE_START
-from .integrator import direct_sun, trace
+from .integrator import direct_environment, direct_sun, trace_from
 from .medium import majorant_depth, ratio_tracked_collision
 
 # The fewest tentative points per ray: each costs one density lookup where a shadow
@@ -51,14 +52,22 @@ def forced_trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, max
             r += sr
             g += sg
             b += sb
-        if max_bounces > 0 or sky[0] != 0.0 or sky[1] != 0.0 or sky[2] != 0.0:
+        has_map = environment_has_map(sky) and not environment_is_black(sky)
+        if has_map:
+            er, eg, eb, state = direct_environment(values, majorants, rows, sky, phase, x, y, z, dx, dy, dz, state)
+            r += er
+            g += eg
+            b += eb
+        if max_bounces > 0 or not environment_is_black(sky):
             ex, ey, ez, state = phase_sample_direction(phase, dx, dy, dz, state)
-            lr, lg, lb, _, state = trace(values, majorants, rows, suns, sky, x, y, z, ex, ey, ez, 1, max_bounces,
-                                         state)
+            phase_pdf = phase_eval(phase, ex * dx + ey * dy + ez * dz) if has_map else 0.0
+            lr, lg, lb, _, state = trace_from(values, majorants, rows, suns, sky, x, y, z, ex, ey, ez, 1, max_bounces,
+                                              phase_pdf, state)
             r += lr
             g += lg
             b += lb
         r *= total * row[ALBEDO_START]
         g *= total * row[ALBEDO_START + 1]
         b *= total * row[ALBEDO_START + 2]
-    return r + through * sky[0], g + through * sky[1], b + through * sky[2], 1.0 - through, state
+    sr, sg, sb = environment_radiance(sky, dx, dy, dz)
+    return r + through * sr, g + through * sg, b + through * sb, 1.0 - through, state

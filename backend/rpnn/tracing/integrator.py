@@ -6,8 +6,11 @@ Estimator (unbiased up to the max-bounce cutoff, which Cycles shares):
   multiply);
 - at each collision: throughput *= albedo; next-event estimation to every sun
   (direction uniform over the sun's disc, ratio-tracked shadow transmittance,
-  phase function); then a phase-sampled continuation;
-- an escaping ray adds throughput x sky radiance;
+  phase function); with an environment map, one next-event sample of the map
+  (rpnn.environment) weighted by the power heuristic against phase sampling; then a
+  phase-sampled continuation;
+- an escaping ray adds throughput x sky radiance (from a map: times the power
+  heuristic's other weight where the vertex before it sampled the map);
 - Russian roulette on the throughput, survival min(1, max channel), no cap;
 - scatter vertices 0..max_bounces are shaded (direct sun and sky), a collision
   beyond that ends the path: max_bounces = 0 is single scattering, as in Cycles.
@@ -23,6 +26,8 @@ import math
 from numba import njit, prange
 
 from ..camera import generate_ray
+from ..environment import (environment_has_map, environment_is_black, environment_pdf, environment_radiance,
+                           power_heuristic, sample_environment)
 from ..lights import sample_sun_direction
 from ..phase import phase_eval, phase_sample_direction
 from ..rng import next_uniform, seed_state
@@ -118,6 +123,22 @@ def direct_sun(values, majorants, rows, suns, phase, x, y, z, dx, dy, dz, state)
     return r, g, b, state
 
 
+@njit(cache=True)
+def direct_environment(values, majorants, rows, env, phase, x, y, z, dx, dy, dz, state):
+    """One map-sampled direction's radiance x phase x transmittance / pdf, MIS-weighted
+    (power heuristic) against phase sampling; the escape in `trace_from` takes the
+    complementary weight."""
+    lx, ly, lz, pdf, er, eg, eb, state = sample_environment(env, state)
+    if pdf <= 0.0 or er + eg + eb <= 0.0:
+        return 0.0, 0.0, 0.0, state
+    p = phase_eval(phase, lx * dx + ly * dy + lz * dz)
+    if p <= 0.0:
+        return 0.0, 0.0, 0.0, state
+    tr, state = total_transmittance(values, majorants, rows, x, y, z, lx, ly, lz, math.inf, state)
+    w = tr * p * power_heuristic(pdf, p) / pdf
+    return w * er, w * eg, w * eb, state
+
+
 @njit(cache=True, inline="always")
 def scatter_vertex(rows, m, t, ox, oy, oz, dx, dy, dz, tr_r, tr_g, tr_b):
     """Move to the collision t along the ray with medium m: the new position, the
@@ -130,8 +151,15 @@ def scatter_vertex(rows, m, t, ox, oy, oz, dx, dy, dz, tr_r, tr_g, tr_b):
 @njit(cache=True)
 def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max_bounces, state):
     """Radiance arriving at o from direction -d (propagating along -d), given that
-    `depth` scatter vertices precede this ray. Returns (r, g, b, first segment
-    collided, state)."""
+    `depth` scatter vertices precede this ray and none sampled the sky map at o.
+    Returns (r, g, b, first segment collided, state)."""
+    return trace_from(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max_bounces, 0.0, state)
+
+
+@njit(cache=True)
+def trace_from(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max_bounces, phase_pdf, state):
+    """As `trace`; `phase_pdf` > 0: o is a scatter vertex that sampled the sky map and d
+    was phase-sampled there with this density, so an escape along d takes the MIS weight."""
     tr_r = 1.0
     tr_g = 1.0
     tr_b = 1.0
@@ -140,12 +168,19 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
     b = 0.0
     collided_first = False
     first = True
+    has_map = environment_has_map(sky)
+    black = environment_is_black(sky)
     while True:
         t, m, state = sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, math.inf, state)
         if m < 0:
-            r += tr_r * sky[0]
-            g += tr_g * sky[1]
-            b += tr_b * sky[2]
+            if not black:
+                er, eg, eb = environment_radiance(sky, dx, dy, dz)
+                w = 1.0
+                if phase_pdf > 0.0:
+                    w = power_heuristic(phase_pdf, environment_pdf(sky, dx, dy, dz))
+                r += w * tr_r * er
+                g += w * tr_g * eg
+                b += w * tr_b * eb
             break
         if first:
             collided_first = True
@@ -158,7 +193,12 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
             r += tr_r * sr
             g += tr_g * sg
             b += tr_b * sb
-        if depth == max_bounces and sky[0] == 0.0 and sky[1] == 0.0 and sky[2] == 0.0:
+        if has_map and not black:
+            er, eg, eb, state = direct_environment(values, majorants, rows, sky, phase, ox, oy, oz, dx, dy, dz, state)
+            r += tr_r * er
+            g += tr_g * eg
+            b += tr_b * eb
+        if depth == max_bounces and black:
             break  # the next collision would be dropped and an escape adds nothing
         survive = min(1.0, max(tr_r, tr_g, tr_b))
         if survive <= 0.0:
@@ -170,7 +210,9 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
             tr_r /= survive
             tr_g /= survive
             tr_b /= survive
-        dx, dy, dz, state = phase_sample_direction(phase, dx, dy, dz, state)
+        nx, ny, nz, state = phase_sample_direction(phase, dx, dy, dz, state)
+        phase_pdf = phase_eval(phase, nx * dx + ny * dy + nz * dz) if has_map else 0.0
+        dx, dy, dz = nx, ny, nz
         depth += 1
     return r, g, b, collided_first, state
 
