@@ -1,4 +1,4 @@
-"""Sun lamps (any number) and the World as a uniform sky; other lights are reported."""
+"""Sun lamps (any number); other lights are reported (the World is export.world's)."""
 
 from __future__ import annotations
 
@@ -31,25 +31,3 @@ def export_suns_and_unsupported_lights(scene: bpy.types.Scene, view_layer: bpy.t
     if unsupported:
         warnings.append("lights not supported by RPNN (only suns are), ignored: " + ", ".join(unsupported))
     return suns
-
-
-def export_world(world: bpy.types.World | None, warnings: list[str]) -> schema.Sky:
-    """Uniform sky radiance = Background colour x strength."""
-    if world is None:
-        return schema.Sky()
-    if not world.use_nodes or world.node_tree is None:
-        return schema.Sky(radiance=tuple(float(c) for c in world.color))
-    tree = world.node_tree
-    output = next((n for n in tree.nodes if n.bl_idname == "ShaderNodeOutputWorld" and n.is_active_output), None)
-    if output is None or not output.inputs["Surface"].is_linked:
-        return schema.Sky()
-    node = output.inputs["Surface"].links[0].from_node
-    if node.bl_idname != "ShaderNodeBackground":
-        warnings.append(f"world '{world.name}': '{node.name}' is not a Background node; the sky is exported black")
-        return schema.Sky()
-    color = node.inputs["Color"]
-    strength = node.inputs["Strength"]
-    if color.is_linked or strength.is_linked:
-        warnings.append(f"world '{world.name}': a textured or linked background is not supported; "
-                        "using the unlinked colour x strength as a uniform sky")
-    return schema.Sky(radiance=tuple(float(c) * float(strength.default_value) for c in color.default_value[:3]))

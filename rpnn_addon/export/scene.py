@@ -12,7 +12,8 @@ import bpy
 from .. import scene_schema as schema
 from .camera import export_camera
 from .errors import ExportError
-from .lights import export_suns_and_unsupported_lights, export_world
+from .lights import export_suns_and_unsupported_lights
+from .world import DEFAULT_BAKE_WIDTH, export_world
 from .volumes import export_volume
 
 # Object types that are not rendered by RPNN but harmless to ignore silently.
@@ -31,8 +32,9 @@ def _rendered(obj: bpy.types.Object, view_layer: bpy.types.ViewLayer) -> bool:
 
 
 def export_scene(context: bpy.types.Context, folder: Path, method: str, samples: int, seed: int,
-                 max_bounces: int) -> ExportResult:
-    """Write `scene.json` (and any VDBs evaluated volumes need) into `folder`."""
+                 max_bounces: int, sky_bake_width: int = DEFAULT_BAKE_WIDTH) -> ExportResult:
+    """Write `scene.json` (and any VDBs evaluated volumes need, and the world baked into a
+    `sky_bake_width` wide map unless it is a constant colour) into `folder`."""
     scene = context.scene
     view_layer = context.view_layer
     depsgraph = context.evaluated_depsgraph_get()
@@ -55,8 +57,8 @@ def export_scene(context: bpy.types.Context, folder: Path, method: str, samples:
     if not volumes:
         raise ExportError("the scene has no visible volume object: add a Volume (e.g. import a VDB) to render")
     suns = export_suns_and_unsupported_lights(scene, view_layer, warnings)
-    sky = export_world(scene.world, warnings)
-    if not suns and max(sky.radiance) <= 0.0:
+    sky = export_world(scene.world, folder, warnings, sky_bake_width)
+    if not suns and max(sky.radiance) <= 0.0 and not sky.map:
         warnings.append("no sun and a black world: the image will be black")
     exported = schema.Scene(volumes=volumes, suns=suns, sky=sky, camera=export_camera(scene, warnings),
                             render=schema.Render(method=method, samples=samples, seed=seed, max_bounces=max_bounces))

@@ -1,0 +1,94 @@
+"""Cycles agreement under environment maps: a painted HDRI and a baked Sky Texture
+(multiple scattering, sun disc in the map), the same scene file rendered by Cycles
+(Environment Texture world, rpnn.cycles) and by our path tracer."""
+
+import numpy as np
+import pytest
+
+from blender_run import run_blender
+from rpnn.cycles.runner import render_with_cycles
+from rpnn.image_io import read_exr, write_exr
+from rpnn.render import render_path_traced
+from rpnn.scene.build import build_render_scene
+from rpnn.scene.format import load_scene_file
+from rpnn.volume.procedural import CloudShape, cumulus
+from scenes import perspective_camera, scene_dict, write_grid, write_scene
+from test_addon import EXPORT
+from test_cycles_agreement import N, SAMPLES, _grid_matrix, _object
+
+
+def painted_sky(width=64):
+    """A sky the project paints itself: blue zenith to pale horizon, dark ground, a small
+    bright sun and two cloud patches, asymmetric in azimuth."""
+    height = width // 2
+    rows, columns = np.mgrid[0:height, 0:width]
+    elevation = 90.0 - (rows + 0.5) / height * 180.0
+    t = np.clip(elevation / 90.0, 0.0, 1.0)[..., None]
+    sky = (1 - t) * np.array([0.8, 0.85, 0.9]) + t * np.array([0.15, 0.3, 0.7])
+    pixels = np.where(elevation[..., None] > 0, sky, np.array([0.06, 0.05, 0.04]))
+    pixels[8:11, 20:27] = (1.2, 1.2, 1.25)
+    pixels[12:14, 40:50] = (0.9, 0.9, 0.95)
+    pixels[9, 12] = (60.0, 55.0, 45.0)
+    return pixels
+
+
+def _bake_sky_texture(tmp_path):
+    result = run_blender(EXPORT + f"""
+        import math, os
+        from rpnn_addon.export.world import export_world
+        world = bpy.data.worlds.new("sky")
+        world.use_nodes = True
+        tree = world.node_tree
+        sky = tree.nodes.new("ShaderNodeTexSky")
+        sky.sky_type = "MULTIPLE_SCATTERING"
+        sky.sun_disc = True
+        sky.sun_elevation = math.radians(35.0)
+        sky.sun_rotation = math.radians(60.0)
+        tree.links.new(sky.outputs["Color"], tree.nodes["Background"].inputs["Color"])
+        report(map=export_world(world, {str(tmp_path)!r}, [], 64).map)
+    """, tmp_path)
+    return result["map"]
+
+
+def _scene_with_map(tmp_path, world):
+    if world == "hdri":
+        pixels = painted_sky()
+        write_exr(tmp_path / "painted.exr", np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1))
+        sky = {"map": "painted.exr", "strength": 1.5, "rotation": 0.4}
+    else:
+        sky = {"map": _bake_sky_texture(tmp_path), "strength": 0.5}
+    values = cumulus(CloudShape(resolution=N, noise_octaves=3), seed=3)
+    data = scene_dict(str(write_grid(tmp_path, values)), _grid_matrix(2.0), object_to_world=_object(2.0, 1.0),
+                      density=5.0, space="world", albedo=(0.95, 0.9, 0.85),
+                      phase={"type": "henyey_greenstein", "g": 0.6},
+                      camera=perspective_camera((0.0, -3.2, 0.3), (32, 24), focal_length_mm=40.0),
+                      samples=SAMPLES, max_bounces=32)
+    data["version"] = 2
+    data["sky"] = sky
+    return load_scene_file(write_scene(tmp_path, data))
+
+
+@pytest.mark.parametrize("world", ["hdri", "sky_texture"])
+def test_cycles_and_path_tracer_agree_under_a_map(tmp_path, world):
+    scene_file = _scene_with_map(tmp_path, world)
+    render_scene = build_render_scene(scene_file)
+    ours = [render_path_traced(render_scene, SAMPLES, seed, 32).rgba for seed in (1, 2)]
+    cycles = []
+    for seed in (1, 2):
+        out = tmp_path / f"cycles{seed}.exr"
+        render_with_cycles(scene_file, out, SAMPLES, 32, threads=2, seed=seed)
+        cycles.append(read_exr(out))
+    cloud = ours[0][..., 3] > 0.5
+    background = (ours[0][..., 3] == 0.0) & (ours[1][..., 3] == 0.0)
+    assert cloud.mean() > 0.15 and background.mean() > 0.1
+    # The background seen around the cloud is the map itself (noisy only where a pixel
+    # straddles map pixels): mapping and rotation agree.
+    mismatch = np.abs(ours[0][background][:, :3] - cycles[0][background][:, :3]) / cycles[0][background][:, :3]
+    assert np.median(mismatch) < 0.01, np.median(mismatch)
+    mean_ours = np.mean([o[..., :3][cloud].mean() for o in ours])
+    mean_cycles = np.mean([c[..., :3][cloud].mean() for c in cycles])
+    assert mean_ours == pytest.approx(mean_cycles, rel=0.03)
+    cross = np.mean([(o[..., :3] - c[..., :3]) ** 2 for o in ours for c in cycles])
+    noise = 0.5 * (np.mean((ours[0][..., :3] - ours[1][..., :3]) ** 2)
+                   + np.mean((cycles[0][..., :3] - cycles[1][..., :3]) ** 2))
+    assert cross <= 1.25 * noise, (cross, noise)
