@@ -21,7 +21,8 @@ from numba import njit
 
 from .atomic import check_input_file
 from .errors import RpnnError
-from .rng import next_uniform
+from .image_io import read_exr
+from .rng import next_uniform, seed_state
 
 # Packed layout: width (0 = uniform sky), height, uniform RGB radiance, cos and sin of the
 # rotation, 1 if any light at all; then the map's RGB rows (row 0 = zenith), the marginal
@@ -103,8 +104,8 @@ def load_environment_map(path: Path, strength: float, rotation: float, max_light
     needed = environment_bytes(width, height)
     if max_bytes is not None and needed > max_bytes:
         raise RpnnError(f"{what} '{path}' ({width}x{height}) needs about {needed / 2**20:.0f} MiB, over the memory "
-                        f"left for it ({max_bytes / 2**20:.0f} MiB)", budget_fix or "bake the sky at a lower resolution")
-    from .image_io import read_exr  # the channel lookup (plain or layered names) is image_io's
+                        f"left for it ({max_bytes / 2**20:.0f} MiB)",
+                        budget_fix or "bake the sky at a lower resolution")
 
     try:
         rgb = read_exr(path)[..., :3].astype(np.float64)
@@ -243,3 +244,51 @@ def power_heuristic(pdf_a, pdf_b):
     """MIS weight of a sample drawn with density pdf_a against a strategy with pdf_b."""
     a = pdf_a * pdf_a
     return a / (a + pdf_b * pdf_b) if a > 0.0 else 0.0
+
+
+@njit(cache=True)
+def sample_sky_directions(env, seed, stream, ids, first, count, directions, weights):
+    """`count` sky directions for each query i (random stream ids[i], sample indices
+    first onward) into directions (N, count, 3) toward the sky and weights (N, count, 3)
+    radiance / pdf: from the map's importance sampling, or uniform over the sphere for a
+    uniform sky (weight 4 pi L)."""
+    has_map = environment_has_map(env)
+    for i in range(ids.shape[0]):
+        for k in range(count):
+            state = seed_state(seed, stream * 0x100000000 + ids[i], first + k)
+            if has_map:
+                dx, dy, dz, pdf, r, g, b, state = sample_environment(env, state)
+                w = 1.0 / pdf if pdf > 0.0 else 0.0
+            else:
+                u1, state = next_uniform(state)
+                u2, state = next_uniform(state)
+                dz = 1.0 - 2.0 * u1
+                s = math.sqrt(max(0.0, 1.0 - dz * dz))
+                dx = s * math.cos(2.0 * math.pi * u2)
+                dy = s * math.sin(2.0 * math.pi * u2)
+                r, g, b = env[ENV_RADIANCE], env[ENV_RADIANCE + 1], env[ENV_RADIANCE + 2]
+                w = 4.0 * math.pi
+            directions[i, k, 0] = dx
+            directions[i, k, 1] = dy
+            directions[i, k, 2] = dz
+            weights[i, k, 0] = w * r
+            weights[i, k, 1] = w * g
+            weights[i, k, 2] = w * b
+
+
+def painted_sky(width: int = 64) -> np.ndarray:
+    """The project's own test HDRI, (width / 2, width, 3) W/(m^2 sr): a blue zenith
+    fading to a pale horizon, dark ground, two cloud patches and a small bright sun at
+    about 34 degrees elevation, asymmetric in azimuth."""
+    height = width // 2
+    rows, columns = np.mgrid[0:height, 0:width]
+    elevation = 90.0 - (rows + 0.5) / height * 180.0
+    t = np.clip(elevation / 90.0, 0.0, 1.0)[..., None]
+    sky = (1 - t) * np.array([0.8, 0.85, 0.9]) + t * np.array([0.15, 0.3, 0.7])
+    pixels = np.where(elevation[..., None] > 0, sky, np.array([0.06, 0.05, 0.04]))
+    scale = width / 64
+    pixels[int(8 * scale):int(11 * scale), int(20 * scale):int(27 * scale)] = (1.2, 1.2, 1.25)
+    pixels[int(12 * scale):int(14 * scale), int(40 * scale):int(50 * scale)] = (0.9, 0.9, 0.95)
+    sun = (int(9 * scale), int(12 * scale))
+    pixels[sun] = np.array([60.0, 55.0, 45.0]) / scale**2  # the same power at any width
+    return pixels

@@ -236,3 +236,19 @@ def test_version_1_files_still_read(tmp_path):
     scene = load_scene_file(_map_scene(tmp_path, {"radiance": [0.1, 0.2, 0.3]}, version=1))
     assert scene.sky_map is None
     np.testing.assert_array_equal(scene.sky_radiance, [0.1, 0.2, 0.3])
+
+
+def test_the_rpnn_fallbacks_inscattered_light_leaves_the_direct_sky_out(tmp_path):
+    # Single scattering only: all that reaches x is the sky's uncollided light, which the
+    # RPNN renderer path-traces apart, so its fallback's L_i must be exactly zero there.
+    from rpnn.phase import henyey_greenstein
+    from rpnn.tracing.inscatter import estimate_inscattered
+
+    scene, _ = _render(tmp_path, np.ones((8, 8, 8), np.float32), 1, 0, 0, pixels=_test_map(), density=2.0)
+    points = np.zeros((5, 3))
+    directions = np.tile([0.0, 0.0, -1.0], (5, 1))
+    phases = np.tile(henyey_greenstein(0.5), (5, 1))
+    kept = estimate_inscattered(scene, points, directions, phases, 0, relative_half_width=None, max_samples=64)
+    left_out = estimate_inscattered(scene, points, directions, phases, 0, relative_half_width=None, max_samples=64,
+                                    direct_sky=False)
+    assert np.all(kept.mean > 0.0) and np.all(left_out.mean == 0.0)

@@ -210,10 +210,11 @@ def test_out_of_domain_scenes_are_refused(tmp_path, change, message):
         check_domain(_constant_model(0.0), scene_file, scene)
 
 
-def test_sky_and_cloud_size_outside_training_warn(tmp_path):
+def test_cloud_size_outside_training_warns(tmp_path):
     scene_file, scene = _scene(tmp_path, sky=(0.1, 0.1, 0.1), density=1000.0)
     warnings = check_domain(_constant_model(0.0), scene_file, scene)
-    assert any("sky light" in w for w in warnings) and any("mean free paths" in w for w in warnings)
+    assert any("mean free paths" in w for w in warnings)
+    assert not any("sky" in w for w in warnings)  # the network predicts the sky's light too
 
 
 def test_the_model_is_sized_to_the_scene():

@@ -82,8 +82,4 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
         warnings.append(f"the sun is within {BACKLIT_DEGREES:.0f} degrees of the view axis behind the cloud "
                         "(backlit): RPNN errors measured 3x those of a side-lit cloud (rpnn bench chart, "
                         "backlit scene); compare with --method path_trace")
-    if np.max(scene.sky) > 0.0 or scene.environment is not None:
-        warnings.append("sky light scattered more often inside the cloud than the path-traced orders (once, or "
-                        "n + 1 times with --explicit-bounces n) is not predicted by the RPNN (only the sun's): the "
-                        "cloud's shadowed side comes out darker than path-traced")
     return warnings

@@ -1,5 +1,6 @@
 """The RPNN renderer (Kallweit et al. 2017, sec. 6): albedo x (direct sun + the
-network's L_i per sun x its irradiance) at collisions along camera rays, plus the sky.
+network's L_i per sun x its irradiance + the sky's, `sky_directions` network queries
+toward sampled sky directions x radiance / pdf) at collisions along camera rays.
 
 The direct sun and sky are the path tracer's estimator cut after the first scattering
 (`direct_samples` per network sample, as the sample plan decides); the network is
@@ -22,7 +23,9 @@ from ..errors import RpnnError
 from ..render import Progress, RenderResult
 from ..scene.build import RenderScene
 from ..tracing.image import render_samples
+from ..environment import ENV_LIT, sample_sky_directions
 from ..tracing.inscatter import estimate_inscattered
+from ..tracing.integrator import STREAM_SKY_QUERIES
 from ..tracing.pacing import Pacer
 from .descriptor import compute_descriptor
 from .domain import require_one_volume
@@ -31,25 +34,34 @@ from .model_io import ModelFile
 from .ood import DescriptorDistribution
 from .plan import DIRECT_SAMPLES, plan_direct_samples
 
+# Network queries toward the sky per network sample (docs/sky.md, "Directions per sample").
+SKY_DIRECTIONS = 4
+
 
 def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, progress: Progress | None = None,
                 chunk: int = 8192, fallback_paths: int = 4, direct_samples: int = DIRECT_SAMPLES,
-                explicit_bounces: int = 0, adaptive_direct: bool = True) -> RenderResult:
+                explicit_bounces: int = 0, adaptive_direct: bool = True,
+                sky_directions: int = SKY_DIRECTIONS) -> RenderResult:
     """RPNN render with `samples` network samples per pixel and `direct_samples` times
     as many path-traced samples of the first `explicit_bounces` + 1 scattering orders
     (see the module docstring; with explicit bounces half as many, some forced, as
     `plan_direct_samples` decides, unless `adaptive_direct` is False); the network
     predicts the rest, queried `explicit_bounces` phase-sampled scatterings after the
     camera ray's collision (0: at the collision, the paper's estimator). `fallback_paths` = 0 turns the out-of-distribution
-    fallback off (it is off anyway for a model without a descriptor distribution)."""
+    fallback off (it is off anyway for a model without a descriptor distribution). A sky
+    adds `sky_directions` queries per network sample (its light is linear: an integral
+    over directional lights), each toward a sampled sky direction weighted radiance / pdf."""
     if explicit_bounces < 0:
         raise RpnnError(f"explicit_bounces is {explicit_bounces}", "use 0 (the paper's estimator) or more")
+    if sky_directions < 1:
+        raise RpnnError(f"sky_directions is {sky_directions}", "use 1 or more")
     require_one_volume(scene)  # the network, the fallback and the forced scattering see one medium
     camera = scene.camera
     h, w = camera.height, camera.width
     medium = scene.media[0]
     args = scene.kernel_arguments()
-    values, majorants, rows, _, _ = args
+    values, majorants, rows, _, sky = args
+    sky_queries = 0 if sky[ENV_LIT] == 0.0 else sky_directions
     cam = camera.packed()
     albedo = medium.albedo.astype(np.float64)
     path_traced = np.zeros((h, w, 4))
@@ -98,13 +110,19 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
             rows_hit, cols_hit = rows_hit[onward], cols_hit[onward]
             points, views, weight = points_on[onward], views_on[onward], weight[onward] * throughput[onward]
         network_samples += len(points)  # the queries: bounces that escaped ask nothing
-        scattered, outside = _network_inscattered(scene, model, points, views, chunk, distribution)
+        toward_sky = np.zeros((len(points), sky_queries, 3))
+        sky_weights = np.zeros((len(points), sky_queries, 3))
+        if sky_queries:
+            sample_sky_directions(sky, seed, STREAM_SKY_QUERIES, rows_hit.astype(np.int64) * w + cols_hit,
+                                  s * sky_queries, sky_queries, toward_sky, sky_weights)
+        scattered, outside = _network_inscattered(scene, model, points, views, chunk, distribution, toward_sky,
+                                                  sky_weights)
         if outside.any():
             index = np.nonzero(outside)[0]
             traced = estimate_inscattered(scene, points[index], views[index],
                                           np.tile(medium.phase, (len(index), 1)), max_bounces, seed=seed,
                                           relative_half_width=None, max_samples=fallback_paths,
-                                          first_sample=s * fallback_paths)
+                                          first_sample=s * fallback_paths, direct_sky=False)
             scattered[index] = torch.from_numpy(traced.mean).float()
             fell_back[rows_hit[index], cols_hit[index]] += 1.0
         predicted_sum[rows_hit, cols_hit] += scattered.numpy() * weight
@@ -120,17 +138,22 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
 
 
 def _network_inscattered(scene: RenderScene, model: ModelFile, points: np.ndarray, views: np.ndarray, chunk: int,
-                         distribution: DescriptorDistribution | None) -> tuple[torch.Tensor, np.ndarray]:
+                         distribution: DescriptorDistribution | None, toward_sky: np.ndarray,
+                         sky_weights: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
     """The network's L_i (N, 3) at `points` seen along `views`, summed over suns times
-    their irradiance, and which points have a descriptor (for any sun) outside
-    `distribution` (none without one)."""
+    their irradiance and over the sky directions `toward_sky` (N, K, 3) times their
+    `sky_weights` (N, K, 3) / K, and which points have a descriptor (for any light)
+    outside `distribution` (none without one)."""
     medium = scene.media[0]
     points_t, views_t = torch.from_numpy(points), torch.from_numpy(views)
     scattered = torch.zeros((len(points), 3))
     outside = torch.zeros(len(points), dtype=torch.bool)
-    for sun in scene.suns:
-        toward = torch.from_numpy(np.ascontiguousarray(sun[None, 0:3])).expand_as(points_t)
-        irradiance = torch.from_numpy(sun[3:6].astype(np.float32))
+    lights = [(torch.from_numpy(np.ascontiguousarray(sun[None, 0:3])).expand_as(points_t),
+               torch.from_numpy(sun[3:6].astype(np.float32)).expand(len(points), 3)) for sun in scene.suns]
+    count = toward_sky.shape[1]
+    lights += [(torch.from_numpy(np.ascontiguousarray(toward_sky[:, k])),
+                torch.from_numpy((sky_weights[:, k] / count).astype(np.float32))) for k in range(count)]
+    for toward, weight in lights:
         for start in range(0, len(points), chunk):
             sl = slice(start, start + chunk)
             descriptor = compute_descriptor(medium, points_t[sl], views_t[sl], toward[sl], model.descriptor)
@@ -138,7 +161,7 @@ def _network_inscattered(scene: RenderScene, model: ModelFile, points: np.ndarra
                 predicted = model.network.predict(descriptor)
                 if distribution is not None:
                     outside[sl] |= distribution.outside(descriptor.densities).cpu()
-            scattered[sl] += predicted[:, None].cpu() * irradiance
+            scattered[sl] += predicted[:, None].cpu() * weight[sl]
     return scattered, outside.numpy()
 
 

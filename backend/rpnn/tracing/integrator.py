@@ -50,6 +50,8 @@ STREAM_FORCED_QUERIES = 5
 # stream argument, 7 (the shipped training data's; numerically pixel 7 of STREAM_PIXELS,
 # which datagen never draws).
 STREAM_TRAINING_RAYS = 7
+# The RPNN renderer's sky directions per network query (rpnn.environment.sample_sky_directions).
+STREAM_SKY_QUERIES = 8
 # The R2 rank-1 lattice (Roberts 2018): sample k of a stratum sits at frac(k * ALPHA +
 # shift), which spreads any number of consecutive samples evenly over [0, 1)^2.
 _PLASTIC = 1.324717957244746
@@ -159,7 +161,8 @@ def trace(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max
 @njit(cache=True)
 def trace_from(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth, max_bounces, phase_pdf, state):
     """As `trace`; `phase_pdf` > 0: o is a scatter vertex that sampled the sky map and d
-    was phase-sampled there with this density, so an escape along d takes the MIS weight."""
+    was phase-sampled there with this density, so an escape along d takes the MIS weight;
+    `phase_pdf` < 0: an escape along d is not counted (the sky's uncollided light at o)."""
     tr_r = 1.0
     tr_g = 1.0
     tr_b = 1.0
@@ -170,10 +173,11 @@ def trace_from(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth
     first = True
     has_map = environment_has_map(sky)
     black = environment_is_black(sky)
+    skip_first_escape = phase_pdf < 0.0
     while True:
         t, m, state = sample_collision(values, majorants, rows, ox, oy, oz, dx, dy, dz, math.inf, state)
         if m < 0:
-            if not black:
+            if not black and not (first and skip_first_escape):
                 er, eg, eb = environment_radiance(sky, dx, dy, dz)
                 w = 1.0
                 if phase_pdf > 0.0:
@@ -218,23 +222,26 @@ def trace_from(values, majorants, rows, suns, sky, ox, oy, oz, dx, dy, dz, depth
 
 
 def inscattered_samples(values, majorants, rows, point_suns, sky, points, directions, phases, counts,
-                        seed, first_sample, max_bounces, sums, sums_sq, pacer: Pacer | None = None) -> None:
+                        seed, first_sample, max_bounces, sums, sums_sq, pacer: Pacer | None = None,
+                        direct_sky: bool = True) -> None:
     """For point i, add `counts[i]` samples of L_i(points[i], directions[i]) (sample
     indices first_sample[i] onward) into sums[i] and their squares into sums_sq[i].
     `phases[i]` is the phase parameter row at the point and `point_suns[i]` (S, 7)
-    the suns lighting it (training data gives every point its own light). Runs in
-    chunks (rpnn.tracing.pacing)."""
+    the suns lighting it (training data gives every point its own light).
+    `direct_sky` False leaves out the sky's uncollided light at the point too (the
+    RPNN renderer path-traces it apart). Runs in chunks (rpnn.tracing.pacing)."""
     n = points.shape[0]
     work = max(1.0, float(counts.mean())) if n else 1.0
     (pacer or Pacer()).run(_inscattered_samples_chunk, n, work, values, majorants, rows, point_suns, sky, points,
                            directions, phases, counts, seed, first_sample, max_bounces, sums, sums_sq,
-                           spread_stride(n))
+                           0.0 if direct_sky else -1.0, spread_stride(n))
 
 
 @njit(cache=True, parallel=True)
 def _inscattered_samples_chunk(values, majorants, rows, point_suns, sky, points, directions, phases, counts,
-                               seed, first_sample, max_bounces, sums, sums_sq, stride, k0, k1):
-    """inscattered_samples for iterations k0..k1 of its spread point order."""
+                               seed, first_sample, max_bounces, sums, sums_sq, first_escape, stride, k0, k1):
+    """inscattered_samples for iterations k0..k1 of its spread point order (first_escape:
+    trace_from's phase_pdf, 0 to count the first segment's escape, -1 not to)."""
     n = points.shape[0]
     for k in prange(k0, k1):
         i = k * stride % n
@@ -246,8 +253,8 @@ def _inscattered_samples_chunk(values, majorants, rows, point_suns, sky, points,
             state = seed_state(seed, STREAM_INSCATTER * 0x100000000 + i, s)
             dx, dy, dz, state = phase_sample_direction(phases[i], directions[i, 0], directions[i, 1],
                                                        directions[i, 2], state)
-            r, g, b, _, state = trace(values, majorants, rows, suns, sky, x, y, z, dx, dy, dz, 1,
-                                      max_bounces, state)
+            r, g, b, _, state = trace_from(values, majorants, rows, suns, sky, x, y, z, dx, dy, dz, 1,
+                                           max_bounces, first_escape, state)
             sums[i, 0] += r
             sums[i, 1] += g
             sums[i, 2] += b
