@@ -4,7 +4,9 @@ One procedural cumulus, lit by a sun alone, then the sun plus a uniform blue sky
 the project's painted HDRI (rpnn.environment.painted_sky), rendered by the path tracer
 and by the RPNN (shipped model) side by side on this machine. Noise: the relative
 variance of one sample, from two seeds' images; cost at equal noise = seconds per
-sample x that variance. Run: `python -m rpnn.bench.sky` (prints a table, writes nothing).
+sample x that variance. Then the RPNN's sky directions per network sample (K) under
+each sky, at equal noise against K = 1. Run: `python -m rpnn.bench.sky` (prints the
+tables, writes nothing).
 """
 
 from __future__ import annotations
@@ -63,9 +65,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rpnn-samples", type=int, default=4, help="RPNN samples per pixel")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--density", type=float, default=40.0)
+    parser.add_argument("--directions", default="1,2,4,8", help="RPNN sky directions per sample to compare")
     args = parser.parse_args(argv)
+    directions = [int(k) for k in args.directions.split(",")]
     set_threads(args.threads)
     rows = []
+    per_direction = []
     with tempfile.TemporaryDirectory() as tmp:
         pixels = painted_sky(256)
         write_exr(Path(tmp) / "painted.exr", np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1))
@@ -82,6 +87,13 @@ def main(argv: list[str] | None = None) -> None:
                 images = [render(seed, samples).rgba for seed in (1, 2)]
                 seconds = (time.perf_counter() - started) / (2 * samples)
                 rows.append((name, method, seconds, _noise(images, samples)))
+            if sky is None:
+                continue
+            for k in directions:
+                started = time.perf_counter()
+                images = [render_rpnn(scene, model, args.rpnn_samples, seed, sky_directions=k).rgba for seed in (1, 2)]
+                seconds = (time.perf_counter() - started) / (2 * args.rpnn_samples)
+                per_direction.append((name, k, seconds, _noise(images, args.rpnn_samples)))
     base = {method: (s, v) for name, method, s, v in rows if name == "sun only"}
     print(f"{'lights':<20} {'method':<11} {'s/sample':>9} {'x sun':>6} {'relvar':>8} {'x sun':>6} "
           f"{'equal-noise x sun':>17}")
@@ -89,6 +101,10 @@ def main(argv: list[str] | None = None) -> None:
         s0, v0 = base[method]
         print(f"{name:<20} {method:<11} {seconds:9.4f} {seconds / s0:6.2f} {variance:8.4f} {variance / v0:6.2f} "
               f"{seconds * variance / (s0 * v0):17.2f}")
+    print(f"\n{'lights':<20} {'K':>3} {'s/sample':>9} {'relvar':>8} {'equal-noise x K=1':>17}")
+    for name, k, seconds, variance in per_direction:
+        s1, v1 = next((s, v) for n, k1, s, v in per_direction if n == name and k1 == directions[0])
+        print(f"{name:<20} {k:3d} {seconds:9.4f} {variance:8.4f} {seconds * variance / (s1 * v1):17.2f}")
 
 
 if __name__ == "__main__":
