@@ -22,7 +22,7 @@ from numba import njit
 from .atomic import check_input_file
 from .errors import RpnnError
 from .image_io import read_exr
-from .rng import next_uniform, seed_state
+from .rng import next_uniform
 
 # Packed layout: width (0 = uniform sky), height, uniform RGB radiance, cos and sin of the
 # rotation, 1 if any light at all; then the map's RGB rows (row 0 = zenith), the marginal
@@ -207,6 +207,14 @@ def sample_environment(env, state):
     pdf 0 where nothing can be drawn."""
     u1, state = next_uniform(state)
     u2, state = next_uniform(state)
+    dx, dy, dz, pdf, r, g, b = sample_environment_from(env, u1, u2)
+    return dx, dy, dz, pdf, r, g, b, state
+
+
+@njit(cache=True)
+def sample_environment_from(env, u1, u2):
+    """As sample_environment, from the uniforms u1 (row) and u2 (column): for
+    stratified draws, which keep the distribution."""
     width = int(env[ENV_WIDTH])
     height = int(env[ENV_HEIGHT])
     marginal = ENV_HEADER + 3 * width * height
@@ -214,14 +222,14 @@ def sample_environment(env, state):
     low = env[marginal + row]
     span = env[marginal + row + 1] - low
     if span <= 0.0:
-        return 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, state
+        return 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0
     fv = min(1.0, max(0.0, (u1 - low) / span))
     conditional = marginal + height + 1 + row * (width + 1)
     column = _search(env, conditional, width, u2)
     low = env[conditional + column]
     span = env[conditional + column + 1] - low
     if span <= 0.0:
-        return 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, state
+        return 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0
     fu = min(1.0, max(0.0, (u2 - low) / span))
     theta = (row + fv) / height * math.pi
     phi = math.pi - 2.0 * math.pi * (column + fu) / width
@@ -236,7 +244,7 @@ def sample_environment(env, state):
     dy = -s * mx + c * my
     pdf = _pdf_at(env, row, column, sin_theta)
     k = ENV_HEADER + 3 * (row * width + column)
-    return dx, dy, mz, pdf, env[k], env[k + 1], env[k + 2], state
+    return dx, dy, mz, pdf, env[k], env[k + 1], env[k + 2]
 
 
 @njit(cache=True, inline="always")
@@ -247,21 +255,19 @@ def power_heuristic(pdf_a, pdf_b):
 
 
 @njit(cache=True)
-def sample_sky_directions(env, seed, stream, ids, first, count, directions, weights):
-    """`count` sky directions for each query i (random stream ids[i], sample indices
-    first onward) into directions (N, count, 3) toward the sky and weights (N, count, 3)
-    radiance / pdf: from the map's importance sampling, or uniform over the sphere for a
-    uniform sky (weight 4 pi L)."""
+def sample_sky_directions(env, uniforms, directions, weights):
+    """Sky directions from uniforms (N, K, 2) into directions (N, K, 3) toward the sky and
+    weights (N, K, 3) radiance / pdf: the map's importance sampling, or uniform over the
+    sphere for a uniform sky (weight 4 pi L)."""
     has_map = environment_has_map(env)
-    for i in range(ids.shape[0]):
-        for k in range(count):
-            state = seed_state(seed, stream * 0x100000000 + ids[i], first + k)
+    for i in range(uniforms.shape[0]):
+        for k in range(uniforms.shape[1]):
+            u1 = uniforms[i, k, 0]
+            u2 = uniforms[i, k, 1]
             if has_map:
-                dx, dy, dz, pdf, r, g, b, state = sample_environment(env, state)
+                dx, dy, dz, pdf, r, g, b = sample_environment_from(env, u1, u2)
                 w = 1.0 / pdf if pdf > 0.0 else 0.0
             else:
-                u1, state = next_uniform(state)
-                u2, state = next_uniform(state)
                 dz = 1.0 - 2.0 * u1
                 s = math.sqrt(max(0.0, 1.0 - dz * dz))
                 dx = s * math.cos(2.0 * math.pi * u2)

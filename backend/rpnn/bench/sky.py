@@ -3,7 +3,8 @@
 One procedural cumulus, lit by a sun alone, then the sun plus a uniform blue sky, plus
 the project's painted HDRI (rpnn.environment.painted_sky), rendered by the path tracer
 and by the RPNN (shipped model) side by side on this machine. Noise: the relative
-variance of one sample, from two seeds' images; cost at equal noise = seconds per
+variance of one sample on the cloud, from two seeds' images; time: this process's CPU seconds (one
+thread), which other work on the machine does not inflate; cost at equal noise = seconds per
 sample x that variance. Then the RPNN's sky directions per network sample (K) under
 each sky, at equal noise against K = 1. Run: `python -m rpnn.bench.sky` (prints the
 tables, writes nothing).
@@ -53,8 +54,11 @@ def _scene_file(folder: Path, sky: dict | None, resolution: int, density: float)
 
 
 def _noise(images: list[np.ndarray], samples: int) -> float:
-    """Relative variance of one sample: E|A - B|^2 / 2 over the mean^2, times samples."""
-    a, b = (image[..., :3].astype(np.float64) for image in images)
+    """Relative variance of one sample on the cloud (alpha > 0.5 in both images):
+    E|A - B|^2 / 2 over the cloud's mean^2, times samples. The background is left out:
+    a sky makes it bright and noiseless, a sun alone black."""
+    cloud = (images[0][..., 3] > 0.5) & (images[1][..., 3] > 0.5)
+    a, b = (image[..., :3][cloud].astype(np.float64) for image in images)
     return float(np.mean((a - b) ** 2) / 2.0 / np.mean(0.5 * (a + b)) ** 2) * samples
 
 
@@ -62,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--resolution", type=int, default=48, help="image width (height 3/4 of it)")
     parser.add_argument("--samples", type=int, default=32, help="path tracer samples per pixel")
-    parser.add_argument("--rpnn-samples", type=int, default=4, help="RPNN samples per pixel")
+    parser.add_argument("--rpnn-samples", type=int, default=8, help="RPNN samples per pixel")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--density", type=float, default=40.0)
     parser.add_argument("--directions", default="1,2,4,8", help="RPNN sky directions per sample to compare")
@@ -83,16 +87,16 @@ def main(argv: list[str] | None = None) -> None:
             for method, samples, render in (
                     ("path_trace", args.samples, lambda seed, n: render_path_traced(scene, n, seed, 256)),
                     ("rpnn", args.rpnn_samples, lambda seed, n: render_rpnn(scene, model, n, seed))):
-                started = time.perf_counter()
+                started = time.process_time()
                 images = [render(seed, samples).rgba for seed in (1, 2)]
-                seconds = (time.perf_counter() - started) / (2 * samples)
+                seconds = (time.process_time() - started) / (2 * samples)
                 rows.append((name, method, seconds, _noise(images, samples)))
             if sky is None:
                 continue
             for k in directions:
-                started = time.perf_counter()
+                started = time.process_time()
                 images = [render_rpnn(scene, model, args.rpnn_samples, seed, sky_directions=k).rgba for seed in (1, 2)]
-                seconds = (time.perf_counter() - started) / (2 * args.rpnn_samples)
+                seconds = (time.process_time() - started) / (2 * args.rpnn_samples)
                 per_direction.append((name, k, seconds, _noise(images, args.rpnn_samples)))
     base = {method: (s, v) for name, method, s, v in rows if name == "sun only"}
     print(f"{'lights':<20} {'method':<11} {'s/sample':>9} {'x sun':>6} {'relvar':>8} {'x sun':>6} "

@@ -25,7 +25,7 @@ from ..scene.build import RenderScene
 from ..tracing.image import render_samples
 from ..environment import ENV_LIT, sample_sky_directions
 from ..tracing.inscatter import estimate_inscattered
-from ..tracing.integrator import STREAM_SKY_QUERIES
+from ..tracing.integrator import R2_ALPHA_1, R2_ALPHA_2, STREAM_SKY_QUERIES
 from ..tracing.pacing import Pacer
 from .descriptor import compute_descriptor
 from .domain import require_one_volume
@@ -62,6 +62,9 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
     args = scene.kernel_arguments()
     values, majorants, rows, _, sky = args
     sky_queries = 0 if sky[ENV_LIT] == 0.0 else sky_directions
+    # A pixel's sky directions over all its samples: R2 lattice points j = s K + k with a
+    # random shift per pixel (as the explicit bounces), each still following the sky's pdf.
+    sky_shift = np.random.default_rng([seed, STREAM_SKY_QUERIES]).random((h * w, 2))
     cam = camera.packed()
     albedo = medium.albedo.astype(np.float64)
     path_traced = np.zeros((h, w, 4))
@@ -113,8 +116,10 @@ def render_rpnn(scene: RenderScene, model: ModelFile, samples: int, seed: int, p
         toward_sky = np.zeros((len(points), sky_queries, 3))
         sky_weights = np.zeros((len(points), sky_queries, 3))
         if sky_queries:
-            sample_sky_directions(sky, seed, STREAM_SKY_QUERIES, rows_hit.astype(np.int64) * w + cols_hit,
-                                  s * sky_queries, sky_queries, toward_sky, sky_weights)
+            lattice = s * sky_queries + np.arange(sky_queries)[None, :, None]
+            uniforms = (lattice * np.array([R2_ALPHA_1, R2_ALPHA_2])
+                        + sky_shift[rows_hit * w + cols_hit][:, None, :]) % 1.0
+            sample_sky_directions(sky, np.ascontiguousarray(uniforms), toward_sky, sky_weights)
         scattered, outside = _network_inscattered(scene, model, points, views, chunk, distribution, toward_sky,
                                                   sky_weights)
         if outside.any():

@@ -50,7 +50,7 @@ STREAM_FORCED_QUERIES = 5
 # stream argument, 7 (the shipped training data's; numerically pixel 7 of STREAM_PIXELS,
 # which datagen never draws).
 STREAM_TRAINING_RAYS = 7
-# The RPNN renderer's sky directions per network query (rpnn.environment.sample_sky_directions).
+# The RPNN renderer's per-pixel shifts of its stratified sky directions (rpnn.neural.renderer).
 STREAM_SKY_QUERIES = 8
 # The R2 rank-1 lattice (Roberts 2018): sample k of a stratum sits at frac(k * ALPHA +
 # shift), which spreads any number of consecutive samples evenly over [0, 1)^2.
