@@ -82,7 +82,7 @@ def test_inscattered_samples_in_chunks_equal_one_call(scene):
     inputs = (values, majorants, rows, np.broadcast_to(suns, (n,) + suns.shape).copy(), sky, points, directions,
               np.tile(scene.media[0].phase, (n, 1)), rng.integers(1, 5, n), 4, rng.integers(0, 9, n), 32)
     whole, chunked = (np.zeros((n, 3)), np.zeros((n, 3))), (np.zeros((n, 3)), np.zeros((n, 3)))
-    _inscattered_samples_chunk(*inputs, *whole, spread_stride(n), 0, n)
+    _inscattered_samples_chunk(*inputs, *whole, 0.0, spread_stride(n), 0, n)  # 0.0: the direct sky counted
     inscattered_samples(*inputs, *chunked, Pacer(**ONE_ITEM_CHUNKS))
     assert [a.tobytes() for a in whole] == [a.tobytes() for a in chunked] and whole[0].any()
 
