@@ -252,3 +252,17 @@ def test_the_rpnn_fallbacks_inscattered_light_leaves_the_direct_sky_out(tmp_path
     left_out = estimate_inscattered(scene, points, directions, phases, 0, relative_half_width=None, max_samples=64,
                                     direct_sky=False)
     assert np.all(kept.mean > 0.0) and np.all(left_out.mean == 0.0)
+
+
+def test_the_cli_renders_a_map_and_never_overwrites_it(tmp_path, capsys):
+    from rpnn.cli import main
+    from rpnn.image_io import read_exr
+
+    scene = _map_scene(tmp_path, {"map": _write_map(tmp_path, _test_map(16, 8)), "strength": 0.5})
+    before = (tmp_path / "sky.exr").read_bytes()
+    assert main(["render", str(scene), "-o", str(tmp_path / "sky.exr"), "--progress", "none"]) == 2
+    assert "is the sky map" in capsys.readouterr().err
+    assert (tmp_path / "sky.exr").read_bytes() == before
+    assert main(["render", str(scene), "-o", str(tmp_path / "out.exr"), "--samples", "2", "--progress", "none"]) == 0
+    image = read_exr(tmp_path / "out.exr")
+    assert np.isfinite(image).all() and image[..., :3].max() > 0.0

@@ -123,3 +123,23 @@ def test_worlds_that_cannot_be_exported_are_named(tmp_path):
     assert result["map"]  # the surface is still baked
     np.testing.assert_allclose(result["radiance"], [0.1, 0.2, 0.4], rtol=1e-6)
     assert result["uniform_map"] == ""  # a constant colour stays a uniform sky, exactly
+
+
+def test_an_exported_sky_texture_world_reads_back_in_the_backend(tmp_path):
+    from rpnn.scene.build import build_render_scene
+    from rpnn.scene.format import load_scene_file
+
+    result = run_blender(EXPORT + f"""
+        scene, _ = basic_scene({str(tmp_path)!r})
+        tree = scene.world.node_tree
+        sky = tree.nodes.new("ShaderNodeTexSky")
+        sky.sky_type = "MULTIPLE_SCATTERING"
+        tree.links.new(sky.outputs["Color"], tree.nodes["Background"].inputs["Color"])
+        result = export_scene(bpy.context, {str(tmp_path / 'export')!r}, "path_trace", 4, 0, 8, sky_bake_width=32)
+        report(path=str(result.scene_path), sky=result.data["sky"], version=result.data["version"],
+               warnings=result.warnings)
+    """, tmp_path)
+    assert result["warnings"] == [] and result["version"] == 2
+    assert result["sky"]["map"].startswith("sky-") and result["sky"]["radiance"] == [0.0, 0.0, 0.0]
+    scene = build_render_scene(load_scene_file(result["path"]))
+    assert scene.environment.pixels.shape == (16, 32, 3) and scene.environment.pixels.max() > 0.0
