@@ -47,9 +47,10 @@ FLOOR_COVERAGE = 0.5
 MODEL_BRIGHTNESS_BIAS = 0.02
 # Measured darkening outside the training: 13% (cumulus) to 26% (dense stratus) at albedo
 # 1.0 for models trained at 0.99 (taken as linear in the albedo's distance: the worst per
-# 0.01); 16% under a blue sky, whose multiple scattering the network does not predict.
+# 0.01); 2% more under a sky, whose multiple scattering the network predicts through its
+# sky queries (+1.9% / +2.2% against the path tracer, docs/sky.md).
 ALBEDO_BIAS_PER_HUNDREDTH = 0.26
-SKY_BIAS = 0.16
+SKY_BIAS = 0.02
 
 PILOT_WIDTH = 24  # the pilot image's longer side in pixels
 PILOT_SAMPLES = 8  # one-sample images per method, for the noise per sample
@@ -217,9 +218,13 @@ def known_error(model_path: Path, explicit_bounces: int, scene_file: SceneFile, 
     lo, hi = float(trained.min()), float(trained.max())
     distance = float(np.max(np.maximum(lo - albedo, 0.0) + np.maximum(albedo - hi, 0.0)))
     bias = MODEL_BRIGHTNESS_BIAS + ALBEDO_BIAS_PER_HUNDREDTH * distance / 0.01
-    if float(np.max(scene_file.sky_radiance)) > 0.0:
+    if _has_sky(scene_file):
         bias += SKY_BIAS
     return bias, floor + bias * bias
+
+
+def _has_sky(scene_file: SceneFile) -> bool:
+    return scene_file.sky_map is not None or float(np.max(scene_file.sky_radiance)) > 0.0
 
 
 def choose(scene_file: SceneFile, scene: RenderScene, samples: int, max_bounces: int, model_path: Path | None = None,
@@ -281,7 +286,7 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
             return Candidate("rpnn", model=path, refused=(
                 f"its known brightness error on this scene is {bias:.0%} (albedo "
                 f"{max(scene_file.volumes[0].albedo):g} against the training albedo {datagen_albedo}, "
-                f"{'a sky' if np.max(scene_file.sky_radiance) > 0 else 'no sky'}), more than the "
+                f"{'a sky' if _has_sky(scene_file) else 'no sky'}), more than the "
                 f"{BIAS_TOLERANCE:.0%} Auto accepts")), facts
         floor *= coverage
         if floor >= target:
