@@ -67,8 +67,13 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
                         "or render with --method path_trace")
     lo, hi = domain.get("albedo", [0.0, 1.0])
     if np.any(spec.albedo < lo - 1e-9) or np.any(spec.albedo > hi + 1e-9):
-        raise RpnnError(f"volumes[0].albedo {spec.albedo.tolist()} is outside the model's range [{lo}, {hi}]",
-                        "use an albedo in that range, train a model for it, or render with --method path_trace")
+        # Between the trained albedo and a wider range measured with it: a warning naming the deficit.
+        tolerated_lo, tolerated_hi = domain.get("albedo_tolerated", [lo, hi])
+        if np.any(spec.albedo < tolerated_lo - 1e-9) or np.any(spec.albedo > tolerated_hi + 1e-9):
+            raise RpnnError(f"volumes[0].albedo {spec.albedo.tolist()} is outside the model's range [{lo}, {hi}]",
+                            "use an albedo in that range, train a model for it, or render with --method path_trace")
+        warnings.append(f"volumes[0].albedo {spec.albedo.tolist()} is outside the albedo the model was trained "
+                        f"for ([{lo}, {hi}]): {domain['albedo_warning']}")
     size_mfp = cloud_size_mfp(scene)
     size_lo, size_hi = domain.get("cloud_size_mfp", [0.0, math.inf])
     if not size_lo <= size_mfp <= size_hi:
