@@ -140,6 +140,15 @@ def _parser() -> argparse.ArgumentParser:
     datagen.add_argument("--relative-ci", type=_positive_float,
                          help="target relative 95%% half-width per point, e.g. 0.02 (default: fixed path count)")
     datagen.add_argument("--resolution", type=_positive_int, default=64, help="training cloud grid size")
+    datagen.add_argument("--cloud-size-mfp", type=_positive_float, nargs=2, metavar=("LOW", "HIGH"),
+                         default=(10.0, 200.0), help="cloud extent in mean free paths, log-uniform (default 10 200)")
+    datagen.add_argument("--max-bounces", type=_non_negative_int, default=256,
+                         help="scatterings per path after the point (default 256; dense white clouds need more)")
+    datagen.add_argument("--min-albedo", type=_positive_float,
+                         help="conditioned data: per-shard albedos from this up to 1.0 and per-shard g "
+                              "(default: albedo 0.99 and g 0.857 throughout)")
+    datagen.add_argument("--phase-g", type=float, nargs=2, metavar=("LOW", "HIGH"), default=(0.0, 0.95),
+                         help="Henyey-Greenstein g range of conditioned data (default 0 0.95)")
     datagen.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
 
     train = sub.add_parser("train", help="train an RPNN model on datagen shards",

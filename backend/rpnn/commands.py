@@ -158,8 +158,18 @@ def datagen_command(args: argparse.Namespace) -> None:
     from .neural.datagen import DatagenConfig, generate
 
     set_threads(args.threads)
+    low, high = args.cloud_size_mfp
+    if low > high:
+        raise RpnnError(f"--cloud-size-mfp {low:g} {high:g}: the low end is above the high end", "swap them")
+    if args.min_albedo is not None and not args.min_albedo < 1.0 - 1e-3:
+        raise RpnnError(f"--min-albedo {args.min_albedo:g} is not below 0.999", "use e.g. 0.8")
+    g_low, g_high = args.phase_g
+    if not 0.0 <= g_low <= g_high < 1.0:
+        raise RpnnError(f"--phase-g {g_low:g} {g_high:g} is not a range within [0, 1)", "use e.g. 0 0.95")
     config = DatagenConfig(points_per_shard=args.points_per_shard, paths_per_point=args.paths_per_point,
-                           resolution=args.resolution, relative_ci=args.relative_ci)
+                           resolution=args.resolution, relative_ci=args.relative_ci, cloud_size_mfp=(low, high),
+                           max_bounces=args.max_bounces, min_albedo=args.min_albedo,
+                           phase_g_range=(g_low, g_high))
     try:
         with progress_reporter("bar", f"datagen {args.split}", args.shards, "shard") as progress:
             written = generate(args.out, args.split, args.shards, config, progress)

@@ -8,6 +8,12 @@ uniformly random light direction, and L_i(x, ray direction) for a unit-irradianc
 delta sun without sky, estimated by the path tracer's own L_i estimator with a fixed
 number of paths, or to a relative 95% confidence target capped at that number.
 
+With `min_albedo` set (conditioned data) every shard draws its own albedo and
+Henyey-Greenstein g: the three colour channels carry three albedos through the same
+paths, channel 0 exactly 1.0 and channels 1 and 2 with 1 - albedo log-uniform from
+0.001 to 1 - min_albedo, and g uniform in `phase_g_range`; the shard keeps L_i per
+channel (docs/rpnn.md, "Conditioning").
+
 Shards are safetensors files written atomically; generation is resumable (existing
 shards are skipped) and deterministic per (split seed, shard index). Training and
 validation use disjoint cloud seeds.
@@ -15,6 +21,7 @@ validation use disjoint cloud seeds.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import asdict, dataclass
@@ -54,10 +61,26 @@ class DatagenConfig:
     max_bounces: int = 256
     levels: int = 10
     base_spacing_mfp: float = 0.5
+    min_albedo: float | None = None  # set: per-shard albedos and g (conditioned data), albedo/phase_g unused
+    phase_g_range: tuple[float, float] = (0.0, 0.95)
+
+
+# The smallest 1 - albedo a conditioned shard's channels 1 and 2 draw: 1000 orders.
+MIN_ABSORPTION = 1e-3
 
 
 def shard_path(folder: Path, index: int) -> Path:
     return Path(folder) / f"shard_{index:05d}.safetensors"
+
+
+def shard_conditions(config: DatagenConfig, seed: int) -> tuple[np.ndarray, float]:
+    """The (3,) channel albedos and the g of a shard, from a random stream of their own
+    (the cloud and point draws stay those of unconditioned data)."""
+    if config.min_albedo is None:
+        return np.full(3, config.albedo), config.phase_g
+    rng = np.random.default_rng([seed, 1])
+    absorption = np.exp(rng.uniform(math.log(MIN_ABSORPTION), math.log(1.0 - config.min_albedo), size=2))
+    return np.concatenate([[1.0], 1.0 - absorption]), float(rng.uniform(*config.phase_g_range))
 
 
 def _cloud(config: DatagenConfig, rng: np.random.Generator) -> Medium:
@@ -152,8 +175,9 @@ def generate_shard(config: DatagenConfig, split: str, index: int) -> dict[str, t
     # first 2400 training shards): draw another from the same generator, so other shards
     # stay as they were.
     first_attempt = 1
+    albedo, g = shard_conditions(config, seed)
     for _ in range(MAX_CLOUD_DRAWS):
-        medium = _cloud(config, rng)
+        medium = dataclasses.replace(_cloud(config, rng), albedo=albedo, phase=henyey_greenstein(g))
         scene = RenderScene([medium], np.zeros((0, 7)), np.zeros(3), camera=None)
         sampled = _sample_points(scene, config.points_per_shard, rng, seed, first_attempt)
         if sampled is not None:
@@ -170,13 +194,20 @@ def generate_shard(config: DatagenConfig, split: str, index: int) -> dict[str, t
     descriptor = compute_descriptor(medium, torch.from_numpy(points), torch.from_numpy(view),
                                     torch.from_numpy(toward_light),
                                     DescriptorConfig(config.levels, config.base_spacing_mfp))
-    return {
+    shard = {
         "densities": descriptor.densities.to(torch.float16),
         "gamma": descriptor.gamma,
-        "target": torch.from_numpy(estimate.mean.mean(axis=1).astype(np.float32)),
-        "half_width": torch.from_numpy(estimate.half_width.mean(axis=1).astype(np.float32)),
         "cloud_size_mfp": torch.full((len(points),), medium.extinction * 2.0),
     }
+    if config.min_albedo is None:
+        shard["target"] = torch.from_numpy(estimate.mean.mean(axis=1).astype(np.float32))
+        shard["half_width"] = torch.from_numpy(estimate.half_width.mean(axis=1).astype(np.float32))
+    else:  # one target per channel and its albedo
+        shard["target"] = torch.from_numpy(estimate.mean.astype(np.float32))
+        shard["half_width"] = torch.from_numpy(estimate.half_width.astype(np.float32))
+        shard["albedo"] = torch.from_numpy(np.tile(albedo, (len(points), 1)).astype(np.float32))
+        shard["g"] = torch.full((len(points),), g, dtype=torch.float32)
+    return shard
 
 
 def write_config(folder: Path, config: DatagenConfig) -> None:
@@ -184,7 +215,8 @@ def write_config(folder: Path, config: DatagenConfig) -> None:
     data = asdict(config)
     if path.exists():
         # A setting missing from the file did not exist when the data was made, and new
-        # settings default to the old behaviour (relative_ci: None, a fixed path count).
+        # settings default to the old behaviour (relative_ci: None, a fixed path count;
+        # min_albedo: None, one albedo and g).
         existing = {**json.loads(json.dumps(asdict(DatagenConfig()))), **json.loads(path.read_text())}
         if existing != json.loads(json.dumps(data)):
             raise ValueError(f"'{folder}' holds data made with other settings ({path}); use a new folder")

@@ -22,11 +22,14 @@ from safetensors.torch import load_file, save_file
 from ..atomic import atomic_path, check_input_file
 from .descriptor import DescriptorConfig
 from ..errors import RpnnError
-from .network import NetworkConfig, RadiancePredictor
+from .network import GAMMA_ONLY, KNOWN_INPUTS, NetworkConfig, RadiancePredictor
 from .ood import DescriptorDistribution
 
 MODEL_FORMAT = "rpnn-model"
-MODEL_VERSION = 1
+# Version 2 declares the network's scalar inputs (network.inputs); a version 1 file
+# has gamma alone and still loads.
+MODEL_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 
 
 @dataclass
@@ -135,18 +138,24 @@ def _section(description: dict, key: str, json_path: Path, default: dict | None 
 
 def _check_description(description: dict, json_path: Path) -> tuple[NetworkConfig, DescriptorConfig]:
     """Every field the renderer reads, by type, finiteness and range."""
-    if description.get("format") != MODEL_FORMAT or type(description.get("version")) is not int \
-            or description.get("version") != MODEL_VERSION:
-        raise RpnnError(f"'{json_path}' is not an {MODEL_FORMAT} version {MODEL_VERSION} description",
+    version = description.get("version")
+    if description.get("format") != MODEL_FORMAT or type(version) is not int or version not in READABLE_VERSIONS:
+        raise RpnnError(f"'{json_path}' is not an {MODEL_FORMAT} version "
+                        f"{' or '.join(map(str, READABLE_VERSIONS))} description",
                         "use a model trained by this backend version")
     network, descriptor = _section(description, "network", json_path), _section(description, "descriptor", json_path)
-    for section, name, keys in ((network, "network", {"levels", "width"}),
+    network_keys = {"levels", "width"} if version == 1 else {"levels", "width", "inputs"}
+    for section, name, keys in ((network, "network", network_keys),
                                 (descriptor, "descriptor", {"levels", "base_spacing_mfp"})):
         if set(section) != keys:
             raise RpnnError(f"model description '{json_path}': '{name}' has the keys {sorted(section)}, expected "
                             f"{sorted(keys)}", REEXPORT)
+    inputs = tuple(network["inputs"]) if version > 1 and isinstance(network["inputs"], list) else GAMMA_ONLY
+    if version > 1 and (not isinstance(network["inputs"], list) or inputs not in KNOWN_INPUTS):
+        raise RpnnError(f"model description '{json_path}': 'network.inputs' is {network['inputs']!r}, not one of "
+                        f"{[list(known) for known in KNOWN_INPUTS]}", REEXPORT)
     network_config = NetworkConfig(_integer(network, "levels", 1, MAX_LEVELS, "network", json_path),
-                                   _integer(network, "width", 1, MAX_WIDTH, "network", json_path))
+                                   _integer(network, "width", 1, MAX_WIDTH, "network", json_path), inputs)
     descriptor_config = DescriptorConfig(_integer(descriptor, "levels", 1, MAX_LEVELS, "descriptor", json_path),
                                          _number(descriptor.get("base_spacing_mfp"), 1e-6, 1e6,
                                                  "descriptor.base_spacing_mfp", json_path))
@@ -156,6 +165,11 @@ def _check_description(description: dict, json_path: Path) -> tuple[NetworkConfi
     domain = _section(description, "domain", json_path, {})
     if "albedo" in domain:
         _interval(domain["albedo"], 0.0, 1.0, "domain.albedo", json_path)
+    if "albedo_tolerated" in domain:
+        _interval(domain["albedo_tolerated"], 0.0, 1.0, "domain.albedo_tolerated", json_path)
+        if not isinstance(domain.get("albedo_warning"), str):
+            raise RpnnError(f"model description '{json_path}': 'domain.albedo_tolerated' needs the text "
+                            "'domain.albedo_warning' saying what was measured there", REEXPORT)
     if "cloud_size_mfp" in domain:
         _interval(domain["cloud_size_mfp"], 0.0, 1e300, "domain.cloud_size_mfp", json_path)
     if "max_bounces" in domain:

@@ -135,11 +135,25 @@ def _network_inscattered(scene: RenderScene, model: ModelFile, points: np.ndarra
             sl = slice(start, start + chunk)
             descriptor = compute_descriptor(medium, points_t[sl], views_t[sl], toward[sl], model.descriptor)
             with torch.no_grad():
-                predicted = model.network.predict(descriptor)
+                predicted = _predict_channels(model, descriptor, medium)
                 if distribution is not None:
                     outside[sl] |= distribution.outside(descriptor.densities).cpu()
-            scattered[sl] += predicted[:, None].cpu() * irradiance
+            scattered[sl] += predicted.cpu() * irradiance
     return scattered, outside.numpy()
+
+
+def _predict_channels(model: ModelFile, descriptor, medium) -> torch.Tensor:
+    """(N, 3) L_i per colour channel. A conditioned network is asked once per distinct
+    channel albedo (light transport separates by channel when only the albedo is
+    coloured), with the medium's Henyey-Greenstein g; an older one once for all."""
+    network = model.network
+    if not network.config.conditioned:
+        return network.predict(descriptor)[:, None].expand(-1, 3)
+    device = descriptor.densities.device
+    g = torch.tensor(float(medium.phase[0]), device=device)
+    channels = [float(a) for a in medium.albedo]
+    per_albedo = {a: network.predict(descriptor, torch.tensor(a, device=device), g) for a in set(channels)}
+    return torch.stack([per_albedo[a] for a in channels], dim=-1)
 
 
 FALLBACK_WARNING = 0.05  # fraction of cloud samples path-traced above which the user is told

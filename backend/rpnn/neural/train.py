@@ -22,13 +22,44 @@ from .datagen import load_shards
 from .descriptor import DescriptorConfig
 from ..errors import RpnnError
 from .model_io import ModelFile, save_model
-from .network import NetworkConfig, RadiancePredictor, log_loss
+from .network import CONDITIONED, GAMMA_ONLY, NetworkConfig, RadiancePredictor, log_loss
 from .ood import DescriptorDistribution, fit_distribution
 
 
-# Settings that change what L_i or the descriptor means; the path and point counts and
-# the cloud distribution only change how noisy or varied the samples are.
-TARGET_DEFINING_SETTINGS = ("albedo", "phase_g", "max_bounces", "base_spacing_mfp")
+# Settings that change what L_i or the descriptor means (min_albedo: whether the albedo
+# and g are inputs); the path and point counts and the cloud distribution only change
+# how noisy or varied the samples are.
+TARGET_DEFINING_SETTINGS = ("albedo", "phase_g", "max_bounces", "base_spacing_mfp", "min_albedo")
+
+
+class Samples:
+    """Training samples of loaded shards: one per point, or for conditioned data one per
+    point and colour channel (the channels share the point's descriptor and g)."""
+
+    def __init__(self, data: dict) -> None:
+        self.data = data
+        self.conditioned = "albedo" in data
+        self.channels = data["target"].shape[1] if self.conditioned else 1
+        self.count = len(data["target"]) * self.channels
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return CONDITIONED if self.conditioned else GAMMA_ONLY
+
+    def __len__(self) -> int:
+        return self.count
+
+    def batch(self, index: torch.Tensor) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
+        """The network's arguments and the targets of samples `index`."""
+        point, channel = index // self.channels, index % self.channels
+        data = self.data
+        arguments = (data["densities"][point].float(), data["gamma"][point])
+        if not self.conditioned:
+            return arguments, data["target"][point]
+        return arguments + (data["albedo"][point, channel], data["g"][point]), data["target"][point, channel]
+
+    def flat(self, key: str) -> torch.Tensor:
+        return self.data[key].reshape(-1)
 
 
 def _atomic_save_tensors(tensors: dict, path: Path) -> None:
@@ -69,16 +100,16 @@ def learning_rate(step: int, total_steps: int, initial: float, final: float) -> 
     return final + 0.5 * (initial - final) * (1.0 + math.cos(math.pi * progress))
 
 
-def _evaluate(network: RadiancePredictor, data: dict, batch: int) -> float:
+def _evaluate(network: RadiancePredictor, samples: Samples, batch: int) -> float:
     network.eval()
     total = 0.0
     with torch.no_grad():
-        for start in range(0, len(data["target"]), batch):
-            sl = slice(start, start + batch)
-            output = network(data["densities"][sl].float(), data["gamma"][sl])
-            total += float(log_loss(output, data["target"][sl])) * len(data["target"][sl])
+        for start in range(0, len(samples), batch):
+            index = torch.arange(start, min(start + batch, len(samples)))
+            arguments, target = samples.batch(index)
+            total += float(log_loss(network(*arguments), target)) * len(index)
     network.train()
-    return total / len(data["target"])
+    return total / len(samples)
 
 
 def plot_loss(history: list[dict], floor: float, path: Path) -> None:
@@ -111,12 +142,22 @@ def fit_ood(data: dict, validation: dict) -> tuple[DescriptorDistribution, dict]
                           "validation_flagged_fraction": flagged}
 
 
+def trained_domain(datagen: dict) -> dict:
+    """The albedo and phase ranges the data covers, exactly: a model claims no more
+    (a measured range that is wider is added to the record by hand, with its numbers)."""
+    if datagen.get("min_albedo") is None:
+        return {"albedo": [datagen["albedo"], datagen["albedo"]],
+                "phase": {"type": "henyey_greenstein", "g": datagen["phase_g"], "tolerance": 0.0}}
+    g_low, g_high = datagen["phase_g_range"]
+    return {"albedo": [datagen["min_albedo"], 1.0],
+            "phase": {"type": "henyey_greenstein", "g": 0.5 * (g_low + g_high), "tolerance": 0.5 * (g_high - g_low)}}
+
+
 def _save_final(out: Path, network: RadiancePredictor, args: argparse.Namespace, datagen: dict, settings: dict,
                 record: dict, samples: int, validation_samples: int, floor: float,
                 ood: tuple[DescriptorDistribution, dict]) -> None:
-    domain = {"albedo": [datagen["albedo"] - 0.01, min(1.0, datagen["albedo"] + 0.01)],
-              "phase": {"type": "henyey_greenstein", "g": datagen["phase_g"], "tolerance": 0.02},
-              "cloud_size_mfp": datagen["cloud_size_mfp"], "max_bounces": datagen["max_bounces"],
+    domain = {**trained_domain(datagen), "cloud_size_mfp": datagen["cloud_size_mfp"],
+              "max_bounces": datagen["max_bounces"],
               "sky": "not learned: sky light reaches the cloud only through the camera ray"}
     info = {"training_samples": samples, "validation_samples": validation_samples, "epoch": record["epoch"],
             "training_seconds": record["seconds"], "validation_loss": record["validation_loss"],
@@ -150,8 +191,8 @@ def train_command(args: argparse.Namespace) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     try:
-        data = load_shards(args.data, args.levels)
-        validation = load_shards(args.validation, args.levels)
+        data = Samples(load_shards(args.data, args.levels))
+        validation = Samples(load_shards(args.validation, args.levels))
         datagen = json.loads((Path(args.data) / "datagen.json").read_text())
         validation_datagen = json.loads((Path(args.validation) / "datagen.json").read_text())
     except FileNotFoundError as exc:
@@ -164,7 +205,7 @@ def train_command(args: argparse.Namespace) -> None:
                         f"{training_values} vs {validation_values}",
                         f"generate both with the same {', '.join(differing)} (path and point counts and the "
                         "cloud sizes may differ)")
-    for name, split in (("training", data), ("validation", validation)):
+    for name, split in (("training", data.data), ("validation", validation.data)):
         if split["densities"].shape[1] < args.levels:
             raise RpnnError(f"the {name} data has {split['densities'].shape[1]} descriptor levels, "
                             f"--levels is {args.levels}", "train with fewer levels or regenerate the data")
@@ -173,7 +214,7 @@ def train_command(args: argparse.Namespace) -> None:
                 "learning_rate": args.learning_rate, "final_learning_rate": args.final_learning_rate,
                 "seed": args.seed, "data": str(args.data), "validation": str(args.validation)}
     torch.manual_seed(args.seed)
-    network = RadiancePredictor(NetworkConfig(args.levels, args.width))
+    network = RadiancePredictor(NetworkConfig(args.levels, args.width, data.inputs))
     optimizer = torch.optim.Adam(network.parameters(), lr=args.learning_rate)
     checkpoint = out / "checkpoint.json"
     history: list[dict] = []
@@ -188,10 +229,10 @@ def train_command(args: argparse.Namespace) -> None:
                            saved["param_groups"])
         history = saved["history"]
         print(f"resuming after epoch {history[-1]['epoch'] if history else 0}", flush=True)
-    floor = noise_floor(validation["target"], validation["half_width"])
-    ood = fit_ood(data, validation)
-    n = len(data["target"])
-    print(f"{n} training and {len(validation['target'])} validation samples; network {args.levels} levels x "
+    floor = noise_floor(validation.flat("target"), validation.flat("half_width"))
+    ood = fit_ood(data.data, validation.data)
+    n = len(data)
+    print(f"{n} training and {len(validation)} validation samples (inputs {', '.join(data.inputs)}); network {args.levels} levels x "
           f"{args.width} wide, {sum(p.numel() for p in network.parameters())} weights; "
           f"validation noise floor {floor:.4g}", flush=True)
     started = time.perf_counter()
@@ -206,7 +247,8 @@ def train_command(args: argparse.Namespace) -> None:
                                             args.final_learning_rate)
             batch = order[start:start + args.batch]
             optimizer.zero_grad(set_to_none=True)
-            loss = log_loss(network(data["densities"][batch].float(), data["gamma"][batch]), data["target"][batch])
+            arguments, target = data.batch(batch)
+            loss = log_loss(network(*arguments), target)
             loss.backward()
             optimizer.step()
             running += float(loss.detach()) * len(batch)
@@ -222,7 +264,7 @@ def train_command(args: argparse.Namespace) -> None:
         _atomic_write_json({"settings": settings, "history": history, "param_groups": groups}, checkpoint)
         best = min(history, key=lambda h: h["validation_loss"])
         if best is record:  # keep the model of the best validation loss, not the last (overfitted) one
-            _save_final(out, network, args, datagen, settings, record, n, len(validation["target"]), floor, ood)
+            _save_final(out, network, args, datagen, settings, record, n, len(validation), floor, ood)
         print(f"epoch {epoch:4d}  train {record['train_loss']:.5g}  validation {record['validation_loss']:.5g}  "
               f"({seconds / 60:.1f} min){'  *best' if best is record else ''}", flush=True)
         if args.minutes is not None and (time.perf_counter() - started) / 60 >= args.minutes:

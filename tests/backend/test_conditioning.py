@@ -1,0 +1,199 @@
+"""Albedo and g as network inputs: conditioned data, model files that declare their
+inputs, per-channel queries, and honest albedo domains."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from rpnn.errors import RpnnError
+from rpnn.neural.catalogue import shipped_models
+from rpnn.neural.datagen import MIN_ABSORPTION, DatagenConfig, generate_shard, shard_conditions
+from rpnn.neural.descriptor import POINTS_PER_LEVEL, Descriptor, DescriptorConfig
+from rpnn.neural.domain import check_domain
+from rpnn.neural.model_io import ModelFile, load_model, save_model
+from rpnn.neural.network import CONDITIONED, GAMMA_ONLY, NetworkConfig, RadiancePredictor, albedo_feature
+from rpnn.neural.renderer import render_rpnn
+from rpnn.neural.train import Samples, trained_domain
+from rpnn.scene.build import build_render_scene
+from rpnn.scene.format import load_scene_file
+from rpnn.volume.procedural import CloudShape, cumulus
+from scenes import box_matrix, perspective_camera, scene_dict, write_grid, write_scene
+
+CONDITIONED_DATA = DatagenConfig(points_per_shard=16, paths_per_point=32, resolution=24, levels=3, min_albedo=0.8,
+                                 max_bounces=1024)
+SUN = {"direction": [0.3, 0.6, -0.74], "irradiance": [3.0, 3.0, 3.0], "angle": 0.0}
+
+
+def test_conditioned_shards_carry_three_albedos_through_the_same_paths():
+    shard = generate_shard(CONDITIONED_DATA, "train", 4)
+    again = generate_shard(CONDITIONED_DATA, "train", 4)
+    assert all(torch.equal(shard[k], again[k]) for k in shard)  # deterministic per shard index
+    albedo = shard["albedo"]
+    assert albedo.shape == (16, 3) and shard["target"].shape == (16, 3) and shard["g"].shape == (16,)
+    assert (albedo[:, 0] == 1.0).all()  # white clouds, the common case, in every shard
+    assert ((albedo[:, 1:] >= 0.8 - 1e-6) & (albedo[:, 1:] <= 1.0 - MIN_ABSORPTION + 1e-6)).all()
+    # Every channel follows the same paths with throughput albedo^k, so L_i orders as the albedo.
+    order = torch.argsort(albedo[0])
+    target = shard["target"][:, order]
+    assert (target[:, 2] >= target[:, 1]).all() and (target[:, 1] >= target[:, 0]).all()
+    assert (target[:, 2] > target[:, 0]).any()
+
+
+def test_unconditioned_data_keeps_its_albedo_and_g():
+    plain = dataclasses.replace(CONDITIONED_DATA, min_albedo=None)
+    assert shard_conditions(plain, 7)[1] == plain.phase_g
+    np.testing.assert_array_equal(shard_conditions(plain, 7)[0], [0.99] * 3)
+    shard = generate_shard(plain, "train", 4)
+    assert "albedo" not in shard and shard["target"].shape == (16,)
+    draws = [shard_conditions(CONDITIONED_DATA, seed) for seed in range(400)]
+    absorption = 1.0 - np.array([a[1:] for a, _ in draws]).ravel()
+    # 1 - albedo is log-uniform: as many draws in [0.001, 0.01] as in [0.01, 0.1].
+    low, mid = np.sum(absorption < 0.01), np.sum((absorption >= 0.01) & (absorption < 0.1))
+    assert abs(low - mid) < 0.25 * (low + mid)
+    assert 0.0 <= min(g for _, g in draws) and max(g for _, g in draws) <= 0.95
+
+
+def test_samples_pair_each_channel_with_its_albedo():
+    shard = generate_shard(CONDITIONED_DATA, "train", 4)
+    samples = Samples(shard)
+    assert len(samples) == 48 and samples.inputs == CONDITIONED
+    (densities, gamma, albedo, g), target = samples.batch(torch.tensor([0, 1, 2, 5]))
+    assert torch.equal(albedo, torch.stack([shard["albedo"][0, 0], shard["albedo"][0, 1], shard["albedo"][0, 2],
+                                            shard["albedo"][1, 2]]))
+    assert torch.equal(target, torch.stack([shard["target"][0, 0], shard["target"][0, 1], shard["target"][0, 2],
+                                            shard["target"][1, 2]]))
+    assert torch.equal(densities[3], shard["densities"][1].float()) and g[3] == shard["g"][1]
+    assert trained_domain({"min_albedo": 0.8, "phase_g_range": [0.0, 0.95]}) == {
+        "albedo": [0.8, 1.0], "phase": {"type": "henyey_greenstein", "g": 0.475, "tolerance": 0.475}}
+    assert trained_domain({"albedo": 0.99, "phase_g": 0.857})["albedo"] == [0.99, 0.99]
+
+
+def test_albedo_input_resolves_the_orders_near_one():
+    feature = albedo_feature(torch.tensor([0.8, 0.9, 0.99, 0.999, 1.0]))
+    assert feature[-1] == pytest.approx(1.0) and (feature.diff() > 0.05).all()
+
+
+def test_model_files_declare_their_inputs(tmp_path):
+    torch.manual_seed(0)
+    network = RadiancePredictor(NetworkConfig(2, 8, CONDITIONED))
+    path = tmp_path / "m.safetensors"
+    save_model(path, ModelFile(network, DescriptorConfig(2), domain={"albedo": [0.8, 1.0]}))
+    loaded = load_model(path)
+    assert loaded.network.config.inputs == CONDITIONED
+    d = Descriptor(torch.rand(4, 2, POINTS_PER_LEVEL), torch.rand(4))
+    with torch.no_grad():
+        bright, dark = (loaded.network(d.densities, d.gamma, torch.full((4,), a), torch.full((4,), 0.5))
+                        for a in (1.0, 0.8))
+        assert not torch.allclose(bright, dark)
+        with pytest.raises(ValueError, match="albedo and g"):
+            loaded.network.predict(d)
+    description = json.loads(path.with_suffix(".json").read_text())
+    assert description["version"] == 2 and description["network"]["inputs"] == list(CONDITIONED)
+    for inputs in (["gamma", "albedo"], "gamma", [["gamma"]]):
+        description["network"]["inputs"] = inputs
+        path.with_suffix(".json").write_text(json.dumps(description))
+        with pytest.raises(RpnnError, match="network.inputs"):
+            load_model(path)
+    del description["network"]["inputs"]
+    path.with_suffix(".json").write_text(json.dumps(description))
+    with pytest.raises(RpnnError, match="expected"):
+        load_model(path)
+
+
+def test_version_1_files_load_with_gamma_alone(tmp_path):
+    path = tmp_path / "old.safetensors"
+    save_model(path, ModelFile(RadiancePredictor(NetworkConfig(2, 8)), DescriptorConfig(2)))
+    description = json.loads(path.with_suffix(".json").read_text())
+    description["version"] = 1
+    del description["network"]["inputs"]
+    path.with_suffix(".json").write_text(json.dumps(description))
+    assert load_model(path).network.config.inputs == GAMMA_ONLY
+    description["network"]["inputs"] = list(CONDITIONED)  # version 1 has no inputs key
+    path.with_suffix(".json").write_text(json.dumps(description))
+    with pytest.raises(RpnnError, match="expected"):
+        load_model(path)
+
+
+def _scene(tmp_path, albedo, phase=None):
+    values = cumulus(CloudShape(resolution=24, noise_octaves=3), seed=5)
+    path = write_scene(tmp_path, scene_dict(str(write_grid(tmp_path, values)), box_matrix(2.0, 24), density=20.0,
+                                            albedo=albedo, phase=phase or {"type": "henyey_greenstein", "g": 0.6},
+                                            suns=[SUN], camera=perspective_camera((0, -4.5, 0), (12, 9),
+                                                                                  focal_length_mm=80.0)))
+    scene_file = load_scene_file(path)
+    return scene_file, build_render_scene(scene_file)
+
+
+class _AlbedoEcho(RadiancePredictor):
+    """A conditioned network whose log(1 + L_i) is 10 x albedo + g, whatever the descriptor."""
+
+    def forward(self, densities, gamma, albedo=None, g=None):
+        return (10.0 * albedo + g).expand(densities.shape[0])
+
+
+def _echo_model(domain=None) -> ModelFile:
+    return ModelFile(_AlbedoEcho(NetworkConfig(2, 4, CONDITIONED)), DescriptorConfig(2),
+                     domain or {"albedo": [0.8, 1.0], "phase": {"type": "henyey_greenstein", "g": 0.475,
+                                                                "tolerance": 0.475}})
+
+
+def test_coloured_albedo_queries_each_channel_with_its_own(tmp_path):
+    albedo = (1.0, 0.9, 0.8)
+    _, scene = _scene(tmp_path, albedo)
+    echo = render_rpnn(scene, _echo_model(), 4, 1, direct_samples=1).rgba
+    # Same seeds, same collisions: the difference from a network predicting zero is
+    # albedo x irradiance x L_i(albedo, g = 0.6) per channel.
+    zero_network = RadiancePredictor(NetworkConfig(2, 4))
+    with torch.no_grad():
+        for p in zero_network.parameters():
+            p.zero_()
+    base = render_rpnn(scene, ModelFile(zero_network, DescriptorConfig(2)), 4, 1, direct_samples=1).rgba
+    hit = base[..., 3]
+    assert hit.mean() > 0.2
+    for c, a in enumerate(albedo):
+        expected = a * 3.0 * np.expm1(10.0 * np.float32(a) + np.float32(0.6)) * hit
+        np.testing.assert_allclose(echo[..., c] - base[..., c], expected, rtol=1e-3, atol=1e-3)
+
+
+def test_conditioned_domain_accepts_its_ranges_and_refuses_the_rest(tmp_path):
+    model = _echo_model()
+    for albedo, phase in (((1.0,) * 3, None), ((0.85, 0.9, 1.0), {"type": "henyey_greenstein", "g": 0.0})):
+        scene_file, scene = _scene(tmp_path, albedo, phase)
+        assert not any("albedo" in w for w in check_domain(model, scene_file, scene))
+    for albedo, phase, message in (((0.7,) * 3, None, "outside the model's range"),
+                                   ((1.0,) * 3, {"type": "henyey_greenstein", "g": 0.97}, "Henyey-Greenstein"),
+                                   ((1.0,) * 3, {"type": "mie", "diameter_um": 10.0}, "Henyey-Greenstein")):
+        scene_file, scene = _scene(tmp_path, albedo, phase)
+        with pytest.raises(RpnnError, match=message):
+            check_domain(model, scene_file, scene)
+
+
+def test_shipped_models_claim_only_their_training_albedo(tmp_path):
+    phase = {"type": "henyey_greenstein", "g": 0.857}
+    for levels, width, path in shipped_models():
+        model = load_model(path)
+        trained = model.info["datagen"]
+        if model.network.config.conditioned:
+            assert model.domain["albedo"] == [trained["min_albedo"], 1.0]
+            continue
+        assert model.domain["albedo"] == [trained["albedo"]] * 2
+        scene_file, scene = _scene(tmp_path, (0.99,) * 3, phase)
+        assert not any("albedo" in w for w in check_domain(model, scene_file, scene))
+        # White clouds, the common case: rendered, with the measured deficit named.
+        scene_file, scene = _scene(tmp_path, (1.0,) * 3, phase)
+        assert any("trained for ([0.99, 0.99])" in w and "too dark" in w
+                   for w in check_domain(model, scene_file, scene))
+        scene_file, scene = _scene(tmp_path, (0.9,) * 3, phase)
+        with pytest.raises(RpnnError, match="outside the model's range"):
+            check_domain(model, scene_file, scene)
+
+
+def test_a_tolerated_albedo_range_needs_its_measurement(tmp_path):
+    path = tmp_path / "m.safetensors"
+    save_model(path, ModelFile(RadiancePredictor(NetworkConfig(2, 8)), DescriptorConfig(2),
+                               domain={"albedo": [0.99, 0.99], "albedo_tolerated": [0.98, 1.0]}))
+    with pytest.raises(RpnnError, match="albedo_warning"):
+        load_model(path)
