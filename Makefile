@@ -59,10 +59,13 @@ bench-pt: $(STAMP)
 bench-rpnn: $(STAMP)
 	$(BIN)/rpnn bench rpnn --out out/bench-rpnn
 
-# Regenerate the training data and retrain the shipped models into backend/rpnn/neural/models
-# (about an hour on 2 cores, resumable; see backend/rpnn/neural/models/README.md).
+# Regenerate the training data and retrain the shipped general model into
+# backend/rpnn/neural/models (resumable; the hours are in backend/rpnn/neural/models/README.md);
+# `make models PRESET=legacy` the five albedo-0.99 models.
+PRESET ?= general
+
 models: $(STAMP)
-	RPNN=$(BIN)/rpnn bash samples/train_models.sh
+	PRESET=$(PRESET) RPNN=$(BIN)/rpnn bash samples/train_models.sh
 
 clean:
 	rm -rf $(VENV) out

@@ -1,11 +1,17 @@
 #!/usr/bin/env bash
-# Regenerate the training data and retrain the five shipped RPNN models (`make models`).
-# About an hour on a 2-core CPU: ~27 min of data, then ~28 min of training, two models at
-# a time on one core each. Resumable: data shards and training checkpoints already in WORK
-# are kept, so after an interruption run it again. Finished models replace those in INSTALL.
+# Regenerate training data and retrain shipped RPNN models (`make models`). Two presets:
+#   PRESET=general (default)  the conditioned model rpnn-general-k10-w64 (albedo 0.8-1 and
+#                             g 0-0.95 as inputs, clouds of 5-2000 mean free paths);
+#                             about 2.6 hours on an idle 2-core CPU (estimated from measured
+#                             costs: backend/rpnn/neural/models/README.md)
+#   PRESET=legacy             the five albedo-0.99, g-0.857 models (about an hour)
+# Resumable: data shards and training checkpoints already in WORK are kept, so after an
+# interruption run it again. Finished models replace those in INSTALL. `rpnn train` uses
+# a GPU through torch when one is present; datagen runs on the CPU (all cores).
 #
-# Settings come from the environment (the defaults are what the shipped models used):
-#   RPNN        the CLI                      WORK      data and checkpoints (out/models)
+# Settings come from the environment (legacy: the defaults made the shipped models; general:
+# the recipe of docs/rpnn.md, "Conditioning"):
+#   RPNN        the CLI                      WORK      data and checkpoints
 #   INSTALL     where models go              SHARDS / VALIDATION_SHARDS   clouds
 #   POINTS / VALIDATION_POINTS               L_i targets per cloud
 #   TRAIN_PATHS / VALIDATION_PATHS           path-traced samples per L_i target
@@ -13,18 +19,27 @@
 #   LADDER      "levels:width:epochs ..."    JOBS      trainings at once
 set -euo pipefail
 
+PRESET=${PRESET:-general}
+case "$PRESET" in
+    general)
+        WORK=${WORK:-out/models-general}; SHARDS=${SHARDS:-7200}; TRAIN_PATHS=${TRAIN_PATHS:-256}
+        VALIDATION_POINTS=${VALIDATION_POINTS:-128}; VALIDATION_PATHS=${VALIDATION_PATHS:-256}
+        LADDER=${LADDER:-"10:64:30"}; PREFIX=rpnn-general-; DATAGEN_JSON=datagen-general.json
+        # What the data covers: albedo, g and cloud sizes are drawn per shard.
+        CONDITIONS="--min-albedo 0.8 --phase-g 0 0.95 --cloud-size-mfp 5 2000 --max-bounces 16384" ;;
+    legacy)
+        WORK=${WORK:-out/models}; SHARDS=${SHARDS:-7200}; TRAIN_PATHS=${TRAIN_PATHS:-512}
+        VALIDATION_POINTS=${VALIDATION_POINTS:-256}; VALIDATION_PATHS=${VALIDATION_PATHS:-512}
+        LADDER=${LADDER:-"7:128:30 5:64:30 6:64:30 7:32:30 7:64:30"}  # the longest first
+        PREFIX=rpnn-; DATAGEN_JSON=datagen.json; CONDITIONS="" ;;
+    *) echo "error: PRESET is '$PRESET'; use general or legacy" >&2; exit 2 ;;
+esac
 RPNN=${RPNN:-.venv/bin/rpnn}
-WORK=${WORK:-out/models}
 INSTALL=${INSTALL:-backend/rpnn/neural/models}
-SHARDS=${SHARDS:-7200}
 VALIDATION_SHARDS=${VALIDATION_SHARDS:-24}
 POINTS=${POINTS:-128}
-VALIDATION_POINTS=${VALIDATION_POINTS:-256}
-TRAIN_PATHS=${TRAIN_PATHS:-512}
-VALIDATION_PATHS=${VALIDATION_PATHS:-512}
-DATAGEN_ARGS=${DATAGEN_ARGS:-}
+DATAGEN_ARGS="$CONDITIONS ${DATAGEN_ARGS:-}"
 TRAIN_ARGS=${TRAIN_ARGS:-}
-LADDER=${LADDER:-"7:128:30 5:64:30 6:64:30 7:32:30 7:64:30"}  # the longest first
 JOBS=${JOBS:-2}
 
 # shellcheck disable=SC2086  # the *_ARGS variables are option lists
@@ -35,10 +50,10 @@ JOBS=${JOBS:-2}
     --points-per-shard "$VALIDATION_POINTS" --paths-per-point "$VALIDATION_PATHS" $DATAGEN_ARGS
 
 mkdir -p "$INSTALL"
-cp "$WORK/data/train/datagen.json" "$INSTALL/datagen.json"
+cp "$WORK/data/train/datagen.json" "$INSTALL/$DATAGEN_JSON"
 
 train_and_install() {  # levels width epochs
-    local name="rpnn-k$1-w$2"
+    local name="${PREFIX}k$1-w$2"
     # shellcheck disable=SC2086
     "$RPNN" train "$WORK/data/train" "$WORK/data/validation" "$WORK/$name" \
         --levels "$1" --width "$2" --epochs "$3" --threads 1 $TRAIN_ARGS \

@@ -3,6 +3,10 @@ inputs, per-channel queries, and honest albedo domains."""
 
 import dataclasses
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -197,3 +201,41 @@ def test_a_tolerated_albedo_range_needs_its_measurement(tmp_path):
                                domain={"albedo": [0.99, 0.99], "albedo_tolerated": [0.98, 1.0]}))
     with pytest.raises(RpnnError, match="albedo_warning"):
         load_model(path)
+
+
+@pytest.mark.train
+def test_make_models_builds_the_general_model(tmp_path):
+    """samples/train_models.sh's default preset, with tiny data and network: conditioned
+    data, a model that declares albedo and g and claims the trained ranges."""
+    repo = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "RPNN": str(Path(sys.executable).with_name("rpnn")), "WORK": str(tmp_path / "work"),
+           "INSTALL": str(tmp_path / "models"), "SHARDS": "2", "VALIDATION_SHARDS": "1", "POINTS": "16",
+           "VALIDATION_POINTS": "8", "TRAIN_PATHS": "8", "VALIDATION_PATHS": "8",
+           "DATAGEN_ARGS": "--resolution 24 --max-bounces 512", "TRAIN_ARGS": "--batch 8", "LADDER": "2:8:1"}
+    run = subprocess.run(["bash", str(repo / "samples/train_models.sh")], env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    model = load_model(tmp_path / "models" / "rpnn-general-k2-w8.safetensors")
+    assert model.network.config.inputs == CONDITIONED
+    assert model.domain["albedo"] == [0.8, 1.0] and model.domain["cloud_size_mfp"] == [5.0, 2000.0]
+    assert model.domain["max_bounces"] == 512  # the later option wins
+    assert json.loads((tmp_path / "models" / "datagen-general.json").read_text())["min_albedo"] == 0.8
+
+
+def test_select_model_prefers_a_model_trained_for_the_scene(tmp_path, monkeypatch):
+    from rpnn.neural import catalogue
+
+    for name, levels, albedo, phase in (
+            ("rpnn-k5-w64", 5, [0.99, 0.99], {"type": "henyey_greenstein", "g": 0.857, "tolerance": 0.0}),
+            ("rpnn-k7-w64", 7, [0.99, 0.99], {"type": "henyey_greenstein", "g": 0.857, "tolerance": 0.0}),
+            ("rpnn-general-k10-w64", 10, [0.8, 1.0], {"type": "henyey_greenstein", "g": 0.475, "tolerance": 0.475})):
+        (tmp_path / f"{name}.safetensors").write_bytes(b"")
+        (tmp_path / f"{name}.json").write_text(json.dumps({"network": {"levels": levels, "width": 64},
+                                                           "domain": {"albedo": albedo, "phase": phase}}))
+    monkeypatch.setattr(catalogue, "MODELS", tmp_path)
+    pick = lambda *args, **kwargs: catalogue.select_model(*args, **kwargs).stem  # noqa: E731
+    assert pick(40.0, albedo=[0.99] * 3, g=0.857) == "rpnn-k5-w64"  # fewest levels that span, both cover
+    assert pick(200.0, albedo=[0.99] * 3, g=0.857) == "rpnn-k7-w64"
+    assert pick(40.0, albedo=[1.0] * 3, g=0.857) == "rpnn-general-k10-w64"  # only it was trained at 1.0
+    assert pick(40.0, albedo=[0.99] * 3, g=0.3) == "rpnn-general-k10-w64"
+    assert pick(40.0, albedo=[0.7] * 3, g=0.857) == "rpnn-k5-w64"  # none covers: by size, the domain refuses
+    assert pick(40.0) == "rpnn-k5-w64"

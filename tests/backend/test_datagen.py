@@ -169,7 +169,8 @@ def test_the_documented_training_command_builds_installable_models(tmp_path):
     env = {**os.environ, "RPNN": str(Path(sys.executable).with_name("rpnn")), "WORK": str(tmp_path / "work"),
            "INSTALL": str(tmp_path / "models"), "SHARDS": "2", "VALIDATION_SHARDS": "1", "POINTS": "16",
            "VALIDATION_POINTS": "8", "TRAIN_PATHS": "8", "VALIDATION_PATHS": "16", "DATAGEN_ARGS": "--resolution 24",
-           "TRAIN_ARGS": "--batch 8", "LADDER": "2:8:1 3:4:2 2:4:1"}  # three models, two at a time
+           "TRAIN_ARGS": "--batch 8", "LADDER": "2:8:1 3:4:2 2:4:1",  # three models, two at a time
+           "PRESET": "legacy"}
     run = subprocess.run(["bash", str(repo / "samples/train_models.sh")], env=env, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     for name, levels, width in (("rpnn-k2-w8", 2, 8), ("rpnn-k3-w4", 3, 4), ("rpnn-k2-w4", 2, 4)):

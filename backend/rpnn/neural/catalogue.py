@@ -28,21 +28,38 @@ def levels_needed(size_mfp: float, base_spacing_mfp: float = 0.5) -> int:
 
 def shipped_models() -> list[tuple[int, int, Path]]:
     """(levels, width, path) of every shipped model, read from their descriptions."""
+    return [(levels, width, path) for levels, width, path, _ in _shipped()]
+
+
+def _shipped() -> list[tuple[int, int, Path, dict]]:
     found = []
     for path in sorted(MODELS.glob("rpnn-*.safetensors")):
         description = json.loads(path.with_suffix(".json").read_text())
-        found.append((description["network"]["levels"], description["network"]["width"], path))
+        found.append((description["network"]["levels"], description["network"]["width"], path,
+                      description.get("domain", {})))
     return found
 
 
+def covers(domain: dict, albedo: list[float] | None, g: float | None) -> bool:
+    """Whether a model's trained domain holds every channel's albedo and the
+    Henyey-Greenstein g (None: not asked)."""
+    lo, hi = domain.get("albedo", [0.0, 1.0])
+    phase = domain.get("phase", {})
+    return (albedo is None or all(lo - 1e-9 <= a <= hi + 1e-9 for a in albedo)) and \
+        (g is None or abs(g - phase.get("g", 0.0)) <= phase.get("tolerance", 0.0) + 1e-9)
 
-def select_model(size_mfp: float, width: int = DEFAULT_WIDTH) -> Path:
+
+def select_model(size_mfp: float, width: int = DEFAULT_WIDTH, albedo: list[float] | None = None,
+                 g: float | None = None) -> Path:
     """The shipped model of `width` with the fewest levels that still span the cloud
-    (the most levels shipped if none does): model no more than the scene needs."""
-    candidates = sorted((levels, path) for levels, w, path in shipped_models() if w == width)
-    if not candidates:
+    (the most levels shipped if none does): model no more than the scene needs. Given
+    the scene's albedo and Henyey-Greenstein g, models trained for them come first."""
+    shipped = [(levels, path, domain) for levels, w, path, domain in _shipped() if w == width]
+    if not shipped:
         raise RpnnError(f"no shipped RPNN model of width {width} in '{MODELS}'",
                         "pass --model with a trained model (rpnn train writes OUT/model.safetensors)")
+    covering = sorted((levels, path) for levels, path, domain in shipped if covers(domain, albedo, g))
+    candidates = covering or sorted((levels, path) for levels, path, _ in shipped)
     needed = levels_needed(size_mfp)
     for levels, path in candidates:
         if levels >= needed:
@@ -55,6 +72,9 @@ def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: Render
                    ) -> tuple[ModelFile, Path, list[str]]:
     """The given model, or the shipped one the scene needs; with the domain warnings."""
     require_one_volume(scene)
-    path = Path(model_path) if model_path is not None else select_model(cloud_size_mfp(scene))
+    spec = scene_file.volumes[0]
+    g = spec.phase.g if spec.phase.type == "henyey_greenstein" else None
+    path = Path(model_path) if model_path is not None else \
+        select_model(cloud_size_mfp(scene), albedo=[float(a) for a in spec.albedo], g=g)
     model = load_model(path, device=scene.media[0].values.device)
     return model, path, check_domain(model, scene_file, scene)

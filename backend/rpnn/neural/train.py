@@ -49,14 +49,17 @@ class Samples:
     def __len__(self) -> int:
         return self.count
 
-    def batch(self, index: torch.Tensor) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
-        """The network's arguments and the targets of samples `index`."""
+    def batch(self, index: torch.Tensor, device: torch.device | str = "cpu"
+              ) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
+        """The network's arguments and the targets of samples `index`, on `device`."""
         point, channel = index // self.channels, index % self.channels
         data = self.data
         arguments = (data["densities"][point].float(), data["gamma"][point])
-        if not self.conditioned:
-            return arguments, data["target"][point]
-        return arguments + (data["albedo"][point, channel], data["g"][point]), data["target"][point, channel]
+        target = data["target"][point]
+        if self.conditioned:
+            arguments += (data["albedo"][point, channel], data["g"][point])
+            target = data["target"][point, channel]
+        return tuple(a.to(device) for a in arguments), target.to(device)
 
     def flat(self, key: str) -> torch.Tensor:
         return self.data[key].reshape(-1)
@@ -103,10 +106,11 @@ def learning_rate(step: int, total_steps: int, initial: float, final: float) -> 
 def _evaluate(network: RadiancePredictor, samples: Samples, batch: int) -> float:
     network.eval()
     total = 0.0
+    device = next(network.parameters()).device
     with torch.no_grad():
         for start in range(0, len(samples), batch):
             index = torch.arange(start, min(start + batch, len(samples)))
-            arguments, target = samples.batch(index)
+            arguments, target = samples.batch(index, device)
             total += float(log_loss(network(*arguments), target)) * len(index)
     network.train()
     return total / len(samples)
@@ -214,7 +218,9 @@ def train_command(args: argparse.Namespace) -> None:
                 "learning_rate": args.learning_rate, "final_learning_rate": args.final_learning_rate,
                 "seed": args.seed, "data": str(args.data), "validation": str(args.validation)}
     torch.manual_seed(args.seed)
-    network = RadiancePredictor(NetworkConfig(args.levels, args.width, data.inputs))
+    # A GPU when torch sees one (the data stays on the CPU, batches move); not verified on CUDA here.
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    network = RadiancePredictor(NetworkConfig(args.levels, args.width, data.inputs)).to(device)
     optimizer = torch.optim.Adam(network.parameters(), lr=args.learning_rate)
     checkpoint = out / "checkpoint.json"
     history: list[dict] = []
@@ -247,7 +253,7 @@ def train_command(args: argparse.Namespace) -> None:
                                             args.final_learning_rate)
             batch = order[start:start + args.batch]
             optimizer.zero_grad(set_to_none=True)
-            arguments, target = data.batch(batch)
+            arguments, target = data.batch(batch, device)
             loss = log_loss(network(*arguments), target)
             loss.backward()
             optimizer.step()
