@@ -239,3 +239,24 @@ def test_select_model_prefers_a_model_trained_for_the_scene(tmp_path, monkeypatc
     assert pick(40.0, albedo=[0.99] * 3, g=0.3) == "rpnn-general-k10-w64"
     assert pick(40.0, albedo=[0.7] * 3, g=0.857) == "rpnn-k5-w64"  # none covers: by size, the domain refuses
     assert pick(40.0) == "rpnn-k5-w64"
+
+
+@pytest.mark.train
+def test_a_trained_conditioned_model_is_brighter_at_higher_albedo(tmp_path):
+    """Trained on a few conditioned clouds, the network has learnt that light grows with
+    the albedo: on held-out descriptors its mean L_i rises from albedo 0.8 to 0.95 to 1."""
+    from rpnn.cli import main
+
+    common = ["--points-per-shard", "32", "--paths-per-point", "32", "--resolution", "24", "--min-albedo", "0.8",
+              "--cloud-size-mfp", "10", "100", "--max-bounces", "1024"]
+    assert main(["datagen", str(tmp_path / "train"), "--shards", "6", *common]) == 0
+    assert main(["datagen", str(tmp_path / "val"), "--split", "validation", "--shards", "2", *common]) == 0
+    assert main(["train", str(tmp_path / "train"), str(tmp_path / "val"), str(tmp_path / "m"), "--levels", "3",
+                 "--width", "16", "--epochs", "30", "--batch", "64"]) == 0
+    model = load_model(tmp_path / "m" / "model.safetensors")
+    held_out = generate_shard(dataclasses.replace(CONDITIONED_DATA, points_per_shard=64, cloud_size_mfp=(10.0, 100.0)),
+                              "validation", 5)
+    d = Descriptor(held_out["densities"].float(), held_out["gamma"])
+    with torch.no_grad():
+        means = [float(model.network.predict(d, torch.tensor(a), held_out["g"]).mean()) for a in (0.8, 0.95, 1.0)]
+    assert means[0] < means[1] < means[2]
