@@ -260,3 +260,14 @@ def test_a_trained_conditioned_model_is_brighter_at_higher_albedo(tmp_path):
     with torch.no_grad():
         means = [float(model.network.predict(d, torch.tensor(a), held_out["g"]).mean()) for a in (0.8, 0.95, 1.0)]
     assert means[0] < means[1] < means[2]
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--phase-g", "0.9", "0.1"], "not a range within [0, 1)"), (["--phase-g", "0", "1"], "not a range"),
+    (["--min-albedo", "0.9995"], "not below 0.999"), (["--cloud-size-mfp", "50", "5"], "low end is above"),
+])
+def test_datagen_refuses_bad_conditioning_ranges(tmp_path, capsys, options, message):
+    from rpnn.cli import main
+
+    assert main(["datagen", str(tmp_path / "data"), "--shards", "1", *options]) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "data").exists()
