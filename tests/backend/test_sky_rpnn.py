@@ -11,7 +11,6 @@ from rpnn.neural.catalogue import load_for_scene
 from rpnn.neural.renderer import render_rpnn
 from rpnn.render import render_path_traced
 from rpnn.scene.build import build_render_scene
-from rpnn.scene.format import load_scene_file
 from test_environment import _sphere_mean, _test_map
 from test_render_rpnn import _constant_model, _scene
 

@@ -79,10 +79,10 @@ class Processes:
 def join(backend: str | None = None) -> Processes:
     """The processes torchrun started (WORLD_SIZE, RANK, LOCAL_RANK in the environment),
     joined into one group: NCCL on this process's GPU where CUDA is there, else gloo on
-    the CPU; `backend` forces one. Without torchrun, one process on the CPU."""
+    the CPU; `backend` forces one. Without torchrun, one process (on a GPU if there is one)."""
     size = int(os.environ.get("WORLD_SIZE", "1"))
-    if size == 1:
-        return Processes()
+    if size == 1:  # a GPU when torch sees one (not verified on CUDA here)
+        return Processes(device=torch.device("cuda" if torch.cuda.is_available() else "cpu"))
     rank, local_rank = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", "0"))
     if torch.cuda.is_available():
         device = torch.device("cuda", local_rank % torch.cuda.device_count())

@@ -23,13 +23,47 @@ from .datagen import load_shards
 from .descriptor import DescriptorConfig
 from ..errors import RpnnError
 from .model_io import ModelFile, save_model
-from .network import NetworkConfig, RadiancePredictor, log_loss
+from .network import CONDITIONED, GAMMA_ONLY, NetworkConfig, RadiancePredictor, log_loss
 from .ood import DescriptorDistribution, fit_distribution
 
 
-# Settings that change what L_i or the descriptor means; the path and point counts and
-# the cloud distribution only change how noisy or varied the samples are.
-TARGET_DEFINING_SETTINGS = ("albedo", "phase_g", "max_bounces", "base_spacing_mfp")
+# Settings that change what L_i or the descriptor means (min_albedo: whether the albedo
+# and g are inputs); the path and point counts and the cloud distribution only change
+# how noisy or varied the samples are.
+TARGET_DEFINING_SETTINGS = ("albedo", "phase_g", "max_bounces", "base_spacing_mfp", "min_albedo")
+
+
+class Samples:
+    """Training samples of loaded shards: one per point, or for conditioned data one per
+    point and colour channel (the channels share the point's descriptor and g)."""
+
+    def __init__(self, data: dict) -> None:
+        self.data = data
+        self.conditioned = "albedo" in data
+        self.channels = data["target"].shape[1] if self.conditioned else 1
+        self.count = len(data["target"]) * self.channels
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return CONDITIONED if self.conditioned else GAMMA_ONLY
+
+    def __len__(self) -> int:
+        return self.count
+
+    def batch(self, index: torch.Tensor, device: torch.device | str = "cpu"
+              ) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
+        """The network's arguments and the targets of samples `index`, on `device`."""
+        point, channel = index // self.channels, index % self.channels
+        data = self.data
+        arguments = (data["densities"][point].float(), data["gamma"][point])
+        target = data["target"][point]
+        if self.conditioned:
+            arguments += (data["albedo"][point, channel], data["g"][point])
+            target = data["target"][point, channel]
+        return tuple(a.to(device) for a in arguments), target.to(device)
+
+    def flat(self, key: str) -> torch.Tensor:
+        return self.data[key].reshape(-1)
 
 
 def _atomic_save_tensors(tensors: dict, path: Path) -> None:
@@ -70,16 +104,17 @@ def learning_rate(step: int, total_steps: int, initial: float, final: float) -> 
     return final + 0.5 * (initial - final) * (1.0 + math.cos(math.pi * progress))
 
 
-def _evaluate(network: RadiancePredictor, data: dict, batch: int, device: torch.device) -> float:
+def _evaluate(network: RadiancePredictor, samples: Samples, batch: int, device: torch.device) -> float:
     network.eval()
     total = 0.0
+    device = next(network.parameters()).device
     with torch.no_grad():
-        for start in range(0, len(data["target"]), batch):
-            sl = slice(start, start + batch)
-            output = network(data["densities"][sl].float().to(device), data["gamma"][sl].to(device))
-            total += float(log_loss(output, data["target"][sl].to(device))) * len(data["target"][sl])
+        for start in range(0, len(samples), batch):
+            index = torch.arange(start, min(start + batch, len(samples)))
+            arguments, target = samples.batch(index, device)
+            total += float(log_loss(network(*arguments), target)) * len(index)
     network.train()
-    return total / len(data["target"])
+    return total / len(samples)
 
 
 def plot_loss(history: list[dict], floor: float, path: Path) -> None:
@@ -112,12 +147,22 @@ def fit_ood(data: dict, validation: dict) -> tuple[DescriptorDistribution, dict]
                           "validation_flagged_fraction": flagged}
 
 
+def trained_domain(datagen: dict) -> dict:
+    """The albedo and phase ranges the data covers, exactly: a model claims no more
+    (a measured range that is wider is added to the record by hand, with its numbers)."""
+    if datagen.get("min_albedo") is None:
+        return {"albedo": [datagen["albedo"], datagen["albedo"]],
+                "phase": {"type": "henyey_greenstein", "g": datagen["phase_g"], "tolerance": 0.0}}
+    g_low, g_high = datagen["phase_g_range"]
+    return {"albedo": [datagen["min_albedo"], 1.0],
+            "phase": {"type": "henyey_greenstein", "g": 0.5 * (g_low + g_high), "tolerance": 0.5 * (g_high - g_low)}}
+
+
 def _save_final(out: Path, network: RadiancePredictor, args: argparse.Namespace, datagen: dict, settings: dict,
                 record: dict, samples: int, validation_samples: int, floor: float,
                 ood: tuple[DescriptorDistribution, dict]) -> None:
-    domain = {"albedo": [datagen["albedo"] - 0.01, min(1.0, datagen["albedo"] + 0.01)],
-              "phase": {"type": "henyey_greenstein", "g": datagen["phase_g"], "tolerance": 0.02},
-              "cloud_size_mfp": datagen["cloud_size_mfp"], "max_bounces": datagen["max_bounces"],
+    domain = {**trained_domain(datagen), "cloud_size_mfp": datagen["cloud_size_mfp"],
+              "max_bounces": datagen["max_bounces"],
               "sky": "not learned: sky light reaches the cloud only through the camera ray"}
     info = {"training_samples": samples, "validation_samples": validation_samples, "epoch": record["epoch"],
             "training_seconds": record["seconds"], "validation_loss": record["validation_loss"],
@@ -166,8 +211,8 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     try:
-        data = load_shards(args.data, args.levels)
-        validation = load_shards(args.validation, args.levels)
+        data = Samples(load_shards(args.data, args.levels))
+        validation = Samples(load_shards(args.validation, args.levels))
         datagen = json.loads((Path(args.data) / "datagen.json").read_text())
         validation_datagen = json.loads((Path(args.validation) / "datagen.json").read_text())
     except FileNotFoundError as exc:
@@ -180,7 +225,7 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
                         f"{training_values} vs {validation_values}",
                         f"generate both with the same {', '.join(differing)} (path and point counts and the "
                         "cloud sizes may differ)")
-    for name, split in (("training", data), ("validation", validation)):
+    for name, split in (("training", data.data), ("validation", validation.data)):
         if split["densities"].shape[1] < args.levels:
             raise RpnnError(f"the {name} data has {split['densities'].shape[1]} descriptor levels, "
                             f"--levels is {args.levels}", "train with fewer levels or regenerate the data")
@@ -189,7 +234,7 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
                 "learning_rate": args.learning_rate, "final_learning_rate": args.final_learning_rate,
                 "seed": args.seed, "data": str(args.data), "validation": str(args.validation)}
     torch.manual_seed(args.seed)
-    network = RadiancePredictor(NetworkConfig(args.levels, args.width)).to(processes.device)
+    network = RadiancePredictor(NetworkConfig(args.levels, args.width, data.inputs)).to(processes.device)
     optimizer = torch.optim.Adam(network.parameters(), lr=args.learning_rate)
     checkpoint = out / "checkpoint.json"
     history: list[dict] = []
@@ -206,11 +251,11 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
         say(f"resuming after epoch {history[-1]['epoch'] if history else 0}", flush=True)
     processes.check_same(len(history), f"the processes found different checkpoints in '{out}'",
                          "give every process the same output folder (shared storage)")
-    floor = noise_floor(validation["target"], validation["half_width"])
-    ood = fit_ood(data, validation) if processes.leader else None
-    n = len(data["target"])
-    say(f"{n} training and {len(validation['target'])} validation samples; network {args.levels} levels x "
-        f"{args.width} wide, {sum(p.numel() for p in network.parameters())} weights; "
+    floor = noise_floor(validation.flat("target"), validation.flat("half_width"))
+    ood = fit_ood(data.data, validation.data) if processes.leader else None
+    n = len(data)
+    say(f"{n} training and {len(validation)} validation samples (inputs {', '.join(data.inputs)}); network "
+        f"{args.levels} levels x {args.width} wide, {sum(p.numel() for p in network.parameters())} weights; "
         f"validation noise floor {floor:.4g}", flush=True)
     started = time.perf_counter()
     elapsed_before = history[-1]["seconds"] if history else 0.0
@@ -226,9 +271,8 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
             batch = processes.slice_of(whole)
             optimizer.zero_grad(set_to_none=True)
             if len(batch):
-                loss = log_loss(network(data["densities"][batch].float().to(processes.device),
-                                        data["gamma"][batch].to(processes.device)),
-                                data["target"][batch].to(processes.device))
+                arguments, target = data.batch(batch, processes.device)
+                loss = log_loss(network(*arguments), target)
                 loss.backward()
                 running += float(loss.detach()) * len(batch)
             processes.sum_gradients(network, len(batch) / len(whole))
@@ -247,8 +291,7 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
             _atomic_save_tensors(tensors, out / "checkpoint.safetensors")
             _atomic_write_json({"settings": settings, "history": history, "param_groups": groups}, checkpoint)
             if best is record:  # keep the model of the best validation loss, not the last (overfitted) one
-                _save_final(out, network, args, datagen, settings, record, n, len(validation["target"]), floor,
-                            ood)
+                _save_final(out, network, args, datagen, settings, record, n, len(validation), floor, ood)
         say(f"epoch {epoch:4d}  train {record['train_loss']:.5g}  validation {record['validation_loss']:.5g}  "
             f"({seconds / 60:.1f} min){'  *best' if best is record else ''}", flush=True)
         if processes.leader_says(args.minutes is not None and (time.perf_counter() - started) / 60 >= args.minutes):
