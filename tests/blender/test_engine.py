@@ -123,6 +123,34 @@ def test_passes_reach_the_compositor_and_sum_to_combined(tmp_path):
     np.testing.assert_array_equal(files["RPNN Fallback"][..., 0], read_channel(backend, "fallback"))
 
 
+def test_multilayer_exr_output_carries_the_passes(tmp_path):
+    import OpenEXR
+
+    out = tmp_path / "layers.exr"
+    result = run_blender(ENGINE + f"""
+        scene, volume = basic_scene({str(tmp_path)!r})
+""" + IN_MODEL_DOMAIN + f"""
+        exr_output(scene, {str(out)!r}, {str(tmp_path)!r})
+        scene.render.image_settings.media_type = "MULTI_LAYER_IMAGE"
+        scene.render.image_settings.file_format = "OPEN_EXR_MULTILAYER"
+        scene.rpnn.method = "RPNN"
+        scene.rpnn.samples = 2
+        report(status=attempt(write_still=True))
+    """, tmp_path)
+    assert result["status"][0] == ["FINISHED"], result
+    layers = {}
+    for part in OpenEXR.File(str(out)).parts:
+        (channel, values), = part.channels.items()
+        layers[part.name().removeprefix("ViewLayer.")] = values.pixels
+    assert {"Combined", "RPNN Direct", "RPNN Multiple", "RPNN Fallback"} <= set(layers)
+    backend = read_exr(_backend_exr(tmp_path))
+    # Blender writes rows bottom-up like the backend's EXR: the same pixels, passes summing to Combined.
+    np.testing.assert_array_equal(layers["Combined"], backend)
+    np.testing.assert_allclose(layers["RPNN Direct"][..., :3] + layers["RPNN Multiple"][..., :3],
+                               layers["Combined"][..., :3], rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(layers["RPNN Fallback"], read_channel(_backend_exr(tmp_path), "fallback"))
+
+
 def test_vdb_sequence_animation_writes_a_file_per_frame(tmp_path):
     result = run_blender(ENGINE + f"""
         import numpy as np
