@@ -200,6 +200,18 @@ def _search(env, start, count, u):
     return low
 
 
+@njit(cache=True, inline="always")
+def _invert_cdf(env, start, count, u):
+    """The bin of u in the CDF at env[start:start + count + 1] and u's fraction across
+    it; bin -1 where the bin is empty (nothing can be drawn there)."""
+    i = _search(env, start, count, u)
+    low = env[start + i]
+    span = env[start + i + 1] - low
+    if span <= 0.0:
+        return -1, 0.0
+    return i, min(1.0, max(0.0, (u - low) / span))
+
+
 @njit(cache=True)
 def sample_environment(env, state):
     """A direction toward the sky drawn by the map's luminance x sin(theta), piecewise
@@ -218,19 +230,12 @@ def sample_environment_from(env, u1, u2):
     width = int(env[ENV_WIDTH])
     height = int(env[ENV_HEIGHT])
     marginal = ENV_HEADER + 3 * width * height
-    row = _search(env, marginal, height, u1)
-    low = env[marginal + row]
-    span = env[marginal + row + 1] - low
-    if span <= 0.0:
+    row, fv = _invert_cdf(env, marginal, height, u1)
+    if row < 0:
         return 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0
-    fv = min(1.0, max(0.0, (u1 - low) / span))
-    conditional = marginal + height + 1 + row * (width + 1)
-    column = _search(env, conditional, width, u2)
-    low = env[conditional + column]
-    span = env[conditional + column + 1] - low
-    if span <= 0.0:
+    column, fu = _invert_cdf(env, marginal + height + 1 + row * (width + 1), width, u2)
+    if column < 0:
         return 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0
-    fu = min(1.0, max(0.0, (u2 - low) / span))
     theta = (row + fv) / height * math.pi
     phi = math.pi - 2.0 * math.pi * (column + fu) / width
     sin_theta = math.sin(theta)

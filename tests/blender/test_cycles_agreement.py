@@ -53,7 +53,11 @@ def _render_pair(tmp_path, name):
     scene = scene_dict(str(vdb), _grid_matrix(2.0), object_to_world=_object(2.0, 1.0),
                        camera=perspective_camera((0.0, -3.2, 0.1), (32, 24), focal_length_mm=60.0),
                        samples=SAMPLES, max_bounces=32, **settings)
-    scene_file = load_scene_file(write_scene(tmp_path, scene))
+    return render_both(load_scene_file(write_scene(tmp_path, scene)), tmp_path)
+
+
+def render_both(scene_file, tmp_path):
+    """Two seeds each of our path tracer and of Cycles on `scene_file` (RGBA arrays)."""
     render_scene = build_render_scene(scene_file)
     ours = [render_path_traced(render_scene, SAMPLES, seed, 32).rgba for seed in (1, 2)]
     cycles = []

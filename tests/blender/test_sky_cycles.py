@@ -6,16 +6,13 @@ import numpy as np
 import pytest
 
 from blender_run import run_blender
-from rpnn.cycles.runner import render_with_cycles
 from rpnn.environment import painted_sky
-from rpnn.image_io import read_exr, write_exr
-from rpnn.render import render_path_traced
-from rpnn.scene.build import build_render_scene
+from rpnn.image_io import write_exr
 from rpnn.scene.format import load_scene_file
 from rpnn.volume.procedural import CloudShape, cumulus
 from scenes import perspective_camera, scene_dict, write_grid, write_scene
 from test_addon import EXPORT
-from test_cycles_agreement import N, SAMPLES, _grid_matrix, _object
+from test_cycles_agreement import N, SAMPLES, _grid_matrix, _object, render_both
 
 
 def _bake_sky_texture(tmp_path):
@@ -56,14 +53,7 @@ def _scene_with_map(tmp_path, world):
 
 @pytest.mark.parametrize("world", ["hdri", "sky_texture"])
 def test_cycles_and_path_tracer_agree_under_a_map(tmp_path, world):
-    scene_file = _scene_with_map(tmp_path, world)
-    render_scene = build_render_scene(scene_file)
-    ours = [render_path_traced(render_scene, SAMPLES, seed, 32).rgba for seed in (1, 2)]
-    cycles = []
-    for seed in (1, 2):
-        out = tmp_path / f"cycles{seed}.exr"
-        render_with_cycles(scene_file, out, SAMPLES, 32, threads=2, seed=seed)
-        cycles.append(read_exr(out))
+    ours, cycles = render_both(_scene_with_map(tmp_path, world), tmp_path)
     cloud = ours[0][..., 3] > 0.5
     background = (ours[0][..., 3] == 0.0) & (ours[1][..., 3] == 0.0)
     assert cloud.mean() > 0.1 and background.mean() > 0.1
