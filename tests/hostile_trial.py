@@ -26,7 +26,7 @@ from typing import Callable
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from scenes import box_matrix, scene_dict, set_at, write_grid, write_scene  # noqa: E402
+from scenes import box_matrix, make_odd, scene_dict, set_at, write_grid, write_scene  # noqa: E402
 
 from rpnn.image_io import read_exr, write_exr  # noqa: E402
 from rpnn.volume.vdb import openvdb_module  # noqa: E402
@@ -138,28 +138,18 @@ def _compare(folder: Path, test: np.ndarray, reference: np.ndarray, *extra: str)
 
 def _scene_file_that_is(folder: Path, kind: str) -> list[str]:
     path = folder / "odd.json"
-    if kind == "folder":
-        path.mkdir()
-    elif kind == "fifo":
-        os.mkfifo(path)
-    elif kind == "loop":
-        path.symlink_to(folder / "odd2.json")
-        (folder / "odd2.json").symlink_to(path)
-    elif kind == "utf8":
+    if kind == "utf8":
         path.write_bytes(b'{"format": "rpnn-scene\xff"}')
-    else:
+    elif kind == "nested":
         path.write_text("[" * 100000 + "]" * 100000)
+    else:
+        make_odd(path, kind)
     return _render(folder, path)
 
 
 def _vdb_that_is(folder: Path, kind: str) -> list[str]:
     path = folder / "odd.vdb"
-    if kind == "folder":
-        path.mkdir()
-    elif kind == "fifo":
-        os.mkfifo(path)
-    else:
-        path.symlink_to(path)
+    make_odd(path, kind)
     return _render(folder, _scene(folder, path))
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -69,3 +70,15 @@ def with_value(scene: dict, path: list, value) -> dict:
     scene = json.loads(json.dumps(scene))
     set_at(scene, path, value)
     return scene
+
+
+def make_odd(path: Path, kind: str) -> None:
+    """Make `path` a folder, a FIFO or a symlink loop; 'missing' leaves it absent."""
+    if kind == "folder":
+        path.mkdir()
+    elif kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "loop":
+        partner = path.with_name(path.name + ".loop")
+        path.symlink_to(partner)
+        partner.symlink_to(path)

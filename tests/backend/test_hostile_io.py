@@ -13,7 +13,7 @@ import pytest
 from rpnn.cli import main
 from rpnn.image_io import read_exr, write_exr
 from rpnn.volume.vdb import format_bytes, openvdb_module
-from scenes import box_matrix, scene_dict, write_grid, write_scene
+from scenes import box_matrix, make_odd, scene_dict, write_grid, write_scene
 
 GOOD = b"previous good render"
 
@@ -316,23 +316,11 @@ def _within(seconds: int, run):
         signal.signal(signal.SIGALRM, previous)
 
 
-def _make_odd(path: Path, kind: str) -> None:
-    """Make `path` a folder, a FIFO or a symlink loop; 'missing' leaves it absent."""
-    if kind == "folder":
-        path.mkdir()
-    elif kind == "fifo":
-        os.mkfifo(path)
-    elif kind == "loop":
-        partner = path.with_name(path.name + ".loop")
-        path.symlink_to(partner)
-        partner.symlink_to(path)
-
-
 @pytest.mark.parametrize("kind, words", [("folder", "is a folder"), ("fifo", "not a regular file"),
                                          ("loop", "symlink loop"), ("missing", "does not exist")])
 def test_vdb_that_is_not_a_file_is_named_and_never_opened(tmp_path, capsys, kind, words):
     vdb = tmp_path / "odd.vdb"
-    _make_odd(vdb, kind)
+    make_odd(vdb, kind)
     scene = write_scene(tmp_path, scene_dict(str(vdb), box_matrix(1.0, 4), samples=1))
     status = _within(60, lambda: _render(scene, tmp_path / "out.exr"))
     _fails(capsys, status, "volumes[0].vdb", words)
@@ -346,7 +334,7 @@ def test_compare_input_that_is_not_an_exr(tmp_path, capsys, kind, words):
     if kind == "garbage":
         test.write_bytes(b"\x76\x2f\x31\x01" + bytes(100))
     else:
-        _make_odd(test, kind)
+        make_odd(test, kind)
     _fails(capsys, _within(60, lambda: main(["compare", str(test), str(tmp_path / "r.exr")])), words)
 
 

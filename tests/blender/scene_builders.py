@@ -22,13 +22,18 @@ def cloud_vdb(path: str, n: int = 16, voxel: float = 0.1) -> str:
     return path
 
 
-def principled_material(name="cloud", color=(0.9, 0.9, 0.9), density=5.0, anisotropy=0.5,
-                        absorption=(0.0, 0.0, 0.0)) -> bpy.types.Material:
+def _empty_material(name: str):
+    """A node material with only its Material Output: (material, node tree, output node)."""
     material = bpy.data.materials.new(name)
     material.use_nodes = True
     tree = material.node_tree
     tree.nodes.clear()
-    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    return material, tree, tree.nodes.new("ShaderNodeOutputMaterial")
+
+
+def principled_material(name="cloud", color=(0.9, 0.9, 0.9), density=5.0, anisotropy=0.5,
+                        absorption=(0.0, 0.0, 0.0)) -> bpy.types.Material:
+    material, tree, out = _empty_material(name)
     node = tree.nodes.new("ShaderNodeVolumePrincipled")
     node.inputs["Color"].default_value = (*color, 1.0)
     node.inputs["Density"].default_value = density
@@ -99,11 +104,7 @@ def matrix_list(m: Matrix):
 def scatter_material(name="scatter", phase="HENYEY_GREENSTEIN", anisotropy=0.0, diameter=10.0,
                      color=(0.9, 0.9, 0.9), density=5.0, absorption=True) -> bpy.types.Material:
     """Attribute("density") x density -> Volume Scatter (+ Volume Absorption through Add Shader)."""
-    material = bpy.data.materials.new(name)
-    material.use_nodes = True
-    tree = material.node_tree
-    tree.nodes.clear()
-    out = tree.nodes.new("ShaderNodeOutputMaterial")
+    material, tree, out = _empty_material(name)
     attribute = tree.nodes.new("ShaderNodeAttribute")
     attribute.attribute_name = "density"
     scale = tree.nodes.new("ShaderNodeMath")
