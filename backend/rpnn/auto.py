@@ -264,13 +264,13 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
                     model_path: Path | None, explicit_bounces: int | str, direct_samples: int,
                     fallback_paths: int) -> tuple[Candidate, dict]:
     """The RPNN with the scene's model: refused, or its samples for `target` and predicted seconds."""
-    from .neural.catalogue import select_model
-    from .neural.domain import check_domain, cloud_size_mfp
+    from .neural.catalogue import model_for_scene
+    from .neural.domain import check_domain
     from .neural.model_io import load_model
     from .neural.plan import explicit_bounces_for, plan_direct_samples
     from .neural.renderer import render_rpnn
 
-    path = Path(model_path) if model_path is not None else select_model(cloud_size_mfp(scene))
+    path = model_for_scene(model_path, scene_file, scene)  # the model the render will load
     model = load_model(path, device=scene.media[0].values.device)  # a broken model file is an error, not a refusal
     try:
         check_domain(model, scene_file, scene)
@@ -280,7 +280,7 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
     coverage = counts.coverage()
     bounces = 0 if explicit_bounces == "auto" else int(explicit_bounces)
     facts: dict = {}
-    for _ in range(2):  # `auto` explicit bounces depend on the samples, which depend on the estimator's noise
+    for attempt in range(2):  # `auto` explicit bounces depend on the samples, which depend on the estimator's noise
         bias, floor = known_error(path, bounces, scene_file, datagen_albedo)
         if bias > BIAS_TOLERANCE:
             return Candidate("rpnn", model=path, refused=(
@@ -301,7 +301,8 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
             fallback += result.fallback_fraction / PILOT_SAMPLES
         noise = noise_per_sample(images)
         samples = max(1, math.ceil(noise / (target - floor)))
-        if explicit_bounces != "auto" or explicit_bounces_for(samples) == bounces:
+        # The second pass keeps its bounces: noise, floor and samples were measured with them.
+        if explicit_bounces != "auto" or attempt == 1 or explicit_bounces_for(samples) == bounces:
             break
         bounces = explicit_bounces_for(samples)
     plan = plan_direct_samples(pilot, PILOT_SEED, direct_samples, bounces > 0)

@@ -68,13 +68,20 @@ def select_model(size_mfp: float, width: int = DEFAULT_WIDTH, albedo: list[float
 
 
 
+def model_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene) -> Path:
+    """The given model, or the shipped one for the scene's size and its first volume's
+    albedo and g."""
+    if model_path is not None:
+        return Path(model_path)
+    spec = scene_file.volumes[0]
+    g = spec.phase.g if spec.phase.type == "henyey_greenstein" else None
+    return select_model(cloud_size_mfp(scene), albedo=[float(a) for a in spec.albedo], g=g)
+
+
 def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene
                    ) -> tuple[ModelFile, Path, list[str]]:
     """The given model, or the shipped one the scene needs; with the domain warnings."""
     require_one_material(scene)
-    spec = scene_file.volumes[0]
-    g = spec.phase.g if spec.phase.type == "henyey_greenstein" else None
-    path = Path(model_path) if model_path is not None else \
-        select_model(cloud_size_mfp(scene), albedo=[float(a) for a in spec.albedo], g=g)
+    path = model_for_scene(model_path, scene_file, scene)
     model = load_model(path, device=scene.media[0].values.device)
     return model, path, check_domain(model, scene_file, scene)
