@@ -11,7 +11,7 @@ from . import engine, operators, preferences, properties, ui
 
 
 class RPNNRenderEngine(bpy.types.RenderEngine):
-    bl_idname = "RPNN"
+    bl_idname = ui.ENGINE
     bl_label = "RPNN Clouds"
     bl_use_shading_nodes_custom = False  # Cycles' shader nodes: Principled Volume, Volume Scatter, ...
     bl_use_eevee_viewport = True  # Material Preview shading draws with EEVEE
@@ -27,8 +27,10 @@ _CLASSES = (*properties.CLASSES, *preferences.CLASSES, *operators.CLASSES, *ui.C
 
 
 @bpy.app.handlers.persistent
-def _render_job_ended(*_args) -> None:
-    engine.close_server()
+def _render_job_ended(scene=None, *_args) -> None:
+    # The world bake's nested Cycles render ends too; it must not close the RPNN job's backend.
+    if getattr(getattr(scene, "render", None), "engine", ui.ENGINE) == ui.ENGINE:
+        engine.close_server()
 
 
 _JOB_END_HANDLERS = (bpy.app.handlers.render_complete, bpy.app.handlers.render_cancel)

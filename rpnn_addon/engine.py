@@ -147,7 +147,7 @@ def run_backend(job: BackendJob, cancelled: Callable[[], bool], progress: Callab
 _server: BackendServer | None = None
 
 
-def close_server(*_args) -> None:
+def close_server() -> None:
     global _server
     if _server is not None:
         _server.close()
@@ -173,7 +173,7 @@ def run_frame(job: BackendJob, cancelled: Callable[[], bool], progress: Callable
                 return False
             progress(server.progress)
             time.sleep(0.05)
-    except KeyboardInterrupt:
+    except BaseException:  # a server left mid-job would answer the next frame with this one's reply
         server.cancel()
         _server = None
         raise

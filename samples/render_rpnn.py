@@ -23,7 +23,7 @@ from pathlib import Path
 import bpy
 
 REPO = Path(__file__).resolve().parents[1]
-METHODS = {"rpnn": "RPNN", "path_trace": "PATH_TRACE", "path-trace": "PATH_TRACE"}
+METHODS = {"auto": "AUTO", "rpnn": "RPNN", "path_trace": "PATH_TRACE", "path-trace": "PATH_TRACE"}
 
 
 def _arguments() -> argparse.Namespace:
