@@ -179,14 +179,14 @@ def compare_command(args: argparse.Namespace) -> None:
 
 
 def datagen_command(args: argparse.Namespace) -> None:
-    from .neural.datagen import DatagenConfig, generate
+    from .neural.datagen import MIN_ABSORPTION, DatagenConfig, generate
 
     set_threads(args.threads)
     low, high = args.cloud_size_mfp
     if low > high:
         raise RpnnError(f"--cloud-size-mfp {low:g} {high:g}: the low end is above the high end", "swap them")
-    if args.min_albedo is not None and not args.min_albedo < 1.0 - 1e-3:
-        raise RpnnError(f"--min-albedo {args.min_albedo:g} is not below 0.999", "use e.g. 0.8")
+    if args.min_albedo is not None and not args.min_albedo < 1.0 - MIN_ABSORPTION:
+        raise RpnnError(f"--min-albedo {args.min_albedo:g} is not below {1.0 - MIN_ABSORPTION:g}", "use e.g. 0.8")
     g_low, g_high = args.phase_g
     if not 0.0 <= g_low <= g_high < 1.0:
         raise RpnnError(f"--phase-g {g_low:g} {g_high:g} is not a range within [0, 1)", "use e.g. 0 0.95")

@@ -107,7 +107,6 @@ def learning_rate(step: int, total_steps: int, initial: float, final: float) -> 
 def _evaluate(network: RadiancePredictor, samples: Samples, batch: int, device: torch.device) -> float:
     network.eval()
     total = 0.0
-    device = next(network.parameters()).device
     with torch.no_grad():
         for start in range(0, len(samples), batch):
             index = torch.arange(start, min(start + batch, len(samples)))

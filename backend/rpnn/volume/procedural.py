@@ -77,13 +77,17 @@ def _cumulus(shape: CloudShape, seed: int) -> np.ndarray:
 
 
 def random_cloud_shape(rng: np.random.Generator, resolution: int) -> CloudShape:
-    """Varied shapes for training, drawn over the ranges of the `cumulus` entry of
-    rpnn.volume.generators.GENERATORS: from a few fat blobs to many small ones, smooth
-    to ragged, compact to spread out."""
-    from .generators import GENERATORS
-
-    q = GENERATORS["cumulus"].draw(rng)
-    return CloudShape(resolution=resolution, blobs=q["blobs"], spread=q["spread"],
-                      radius=(q["radius_min"], q["radius_min"] + q["radius_range"]), base_height=q["base_height"],
-                      noise_amplitude=q["noise_amplitude"], noise_octaves=q["noise_octaves"],
-                      edge_softness=q["edge_softness"])
+    """The cumulus shapes rpnn datagen drew before the generator registry, written out
+    draw by draw: the frozen reference that rpnn.volume.generators' cumulus entry must
+    reproduce (tests/backend/test_generators.py)."""
+    small = rng.uniform(0.1, 0.25)
+    return CloudShape(
+        resolution=resolution,
+        blobs=int(rng.integers(3, 25)),
+        spread=float(rng.uniform(0.1, 0.4)),
+        radius=(small, small + float(rng.uniform(0.1, 0.35))),
+        base_height=float(rng.uniform(-0.6, -0.2)),
+        noise_amplitude=float(rng.uniform(0.1, 0.5)),
+        noise_octaves=int(rng.integers(2, 6)),
+        edge_softness=float(rng.uniform(0.05, 0.3)),
+    )
