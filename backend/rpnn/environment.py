@@ -123,7 +123,8 @@ def load_environment_map(path: Path, strength: float, rotation: float, max_light
     if brightest > max_light:
         raise RpnnError(f"{what} '{path}': its brightest pixel times sky.strength is {brightest:g}, more than "
                         f"{max_light:g}, where a render could overflow float32", "lower sky.strength")
-    return EnvironmentMap(rgb * strength, rotation)
+    rgb *= strength  # in place: the map may be as large as the memory budget allows
+    return EnvironmentMap(rgb, rotation)
 
 
 @njit(cache=True, inline="always")

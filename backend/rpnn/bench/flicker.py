@@ -2,9 +2,10 @@
 
 A moving sun, then an orbiting camera, a new seed per frame; the path tracer gets the
 samples that take the RPNN's time. With --frames-from, the temporal noise of EXR
-sequences rendered elsewhere (e.g. by Blender through the RPNN render engine). Temporal noise is mean(D_t^2 / (6 (M_t^2 + 0.01)))
-with D_t = I_(t-1) - 2 I_t + I_(t+1) (6 s^2 in expectation for per-frame noise of
-variance s^2, near zero for a smooth motion) and M_t the three frames' mean.
+sequences rendered elsewhere (e.g. by Blender through the RPNN render engine).
+Temporal noise is mean(D_t^2 / (6 (M_t^2 + 0.01))) with D_t = I_(t-1) - 2 I_t + I_(t+1)
+(6 s^2 in expectation for per-frame noise of variance s^2, near zero for a smooth motion)
+and M_t the three frames' mean.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ import numpy as np
 
 from ..process import set_threads
 from ..compare import RELMSE_EPSILON
-from ..image_io import to_srgb8, write_png
+from ..errors import RpnnError
+from ..image_io import read_exr, to_srgb8, write_png
 from ..render import render_path_traced
 from ..neural.catalogue import load_for_scene
 from ..neural.renderer import render_rpnn
@@ -60,9 +62,6 @@ def temporal_noise(frames: np.ndarray) -> float:
 
 def rendered_sequences_noise(folders: list[Path], out: Path) -> dict[str, dict]:
     """Temporal noise of each folder's EXR frames (in file-name order); writes flicker.json."""
-    from ..errors import RpnnError
-    from ..image_io import read_exr
-
     summary = {}
     for folder in folders:
         paths = sorted(folder.glob("*.exr"))

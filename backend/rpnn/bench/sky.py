@@ -35,12 +35,11 @@ from ..volume.vdb import write_float_grid
 SUN = {"direction": [0.3, 0.6, -0.74], "irradiance": [3.0, 3.0, 3.0], "angle": 0.0}
 SKIES = {"sun only": None, "sun + uniform sky": {"radiance": [0.3, 0.4, 0.6]},
          "sun + painted HDRI": {"map": "painted.exr"}}
+GRID = 32  # the cloud's voxels per side
 
 
 def _scene_file(folder: Path, sky: dict | None, resolution: int, density: float):
-    n = 32
-    write_float_grid(folder / "cloud.vdb", "density", cumulus(CloudShape(resolution=n, noise_octaves=3), seed=5))
-    h = 2.0 / n
+    h = 2.0 / GRID
     matrix = [[h, 0, 0, -1 + h / 2], [0, h, 0, -1 + h / 2], [0, 0, h, -1 + h / 2], [0, 0, 0, 1]]
     camera = {"projection": "perspective", "resolution": [resolution, resolution * 3 // 4], "focal_length_mm": 80.0,
               "camera_to_world": [[1, 0, 0, 0], [0, 0, -1, -4.5], [0, 1, 0, 0], [0, 0, 0, 1]]}
@@ -78,6 +77,8 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         pixels = painted_sky(256)
         write_exr(Path(tmp) / "painted.exr", np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1))
+        write_float_grid(Path(tmp) / "cloud.vdb", "density",
+                         cumulus(CloudShape(resolution=GRID, noise_octaves=3), seed=5))
         for name, sky in SKIES.items():
             scene_file = _scene_file(Path(tmp), sky, args.resolution, args.density)
             scene = build_render_scene(scene_file)
@@ -105,7 +106,7 @@ def main(argv: list[str] | None = None) -> None:
         s0, v0 = base[method]
         print(f"{name:<20} {method:<11} {seconds:9.4f} {seconds / s0:6.2f} {variance:8.4f} {variance / v0:6.2f} "
               f"{seconds * variance / (s0 * v0):17.2f}")
-    print(f"\n{'lights':<20} {'K':>3} {'s/sample':>9} {'relvar':>8} {'equal-noise x K=1':>17}")
+    print(f"\n{'lights':<20} {'K':>3} {'s/sample':>9} {'relvar':>8} {'equal-noise x K=' + str(directions[0]):>17}")
     for name, k, seconds, variance in per_direction:
         s1, v1 = next((s, v) for n, k1, s, v in per_direction if n == name and k1 == directions[0])
         print(f"{name:<20} {k:3d} {seconds:9.4f} {variance:8.4f} {seconds * variance / (s1 * v1):17.2f}")

@@ -130,7 +130,7 @@ def _set_world(scene: bpy.types.Scene, sky: schema.Sky, base: Path) -> None:
     scene.world = world
     background = world.node_tree.nodes["Background"]
     if sky.map:
-        path = Path(sky.map) if Path(sky.map).is_absolute() else base / sky.map
+        path = base / sky.map  # an absolute map path replaces base
         tree = world.node_tree
         texture = tree.nodes.new("ShaderNodeTexEnvironment")
         texture.image = bpy.data.images.load(str(path), check_existing=True)
