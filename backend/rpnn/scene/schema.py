@@ -21,8 +21,8 @@ from typing import Any
 
 FORMAT_NAME = "rpnn-scene"
 FORMAT_VERSION = 2
-# The oldest version read: version 2 added sky.map, sky.strength and sky.rotation
-# (and the method "auto", the default).
+# The oldest version read: version 2 added sky.map, sky.strength and sky.rotation. The
+# method "auto" is the default of both versions.
 OLDEST_VERSION = 1
 METHODS = ("auto", "path_trace", "rpnn")
 DEFAULT_MAX_BOUNCES = 256
