@@ -90,7 +90,7 @@ def validation_scene(index: int, folder: Path, resolution: int, size_mfp: float,
 
 
 def converged_reference(scene: RenderScene, key: object, samples: int, seed: int, out: Path,
-                        name: str) -> tuple[np.ndarray, float | None]:
+                        name: str, max_bounces: int = 256) -> tuple[np.ndarray, float | None]:
     """The reference: the path tracer at `samples` spp, delta tracked where all of a
     pilot's rays collided and with a forced first scattering in the halo and edges,
     where delta tracking leaves sparse hits (docs/rpnn.md, "Forced network queries and a
@@ -101,12 +101,13 @@ def converged_reference(scene: RenderScene, key: object, samples: int, seed: int
     halo = pixels_to_force(scene, seed)
     estimators = np.where(halo, FORCED, SKIPPED).astype(np.int8)
     delta, delta_seconds = cached_reference(
-        key, samples, lambda spp, previous: render_path_traced(scene, spp, seed, 256, previous=previous),
+        key, samples, lambda spp, previous: render_path_traced(scene, spp, seed, max_bounces, previous=previous),
         out, name, preview=False)
     traced = hashlib.sha256(np.packbits(halo).tobytes()).hexdigest()
     forced, forced_seconds = cached_reference(
         [key, "forced where a pilot ray missed", traced], samples,
-        lambda spp, previous: render_path_traced(scene, spp, seed, 256, previous=previous, estimators=estimators),
+        lambda spp, previous: render_path_traced(scene, spp, seed, max_bounces, previous=previous,
+                                               estimators=estimators),
         out, f"{name}_halo", preview=False)
     reference = np.where(halo[..., None], forced, delta)
     write_png(out / f"{name}_reference.png", to_srgb8(reference[..., :3]))
