@@ -56,6 +56,15 @@ def mie_fit(diameter_um: float) -> np.ndarray:
     return np.array([_clamp_g(g_hg), _clamp_g(g_d), alpha, w_d])
 
 
+def mean_cosine(params: np.ndarray) -> float:
+    """The mean scattering cosine of a parameter row: g for Henyey-Greenstein; for the
+    Draine mixture (1 - w) g1 + w g2 (1 + alpha (3 + 2 g2^2) / 5) / (1 + alpha (1 + 2 g2^2) / 3)
+    (Draine 2003, eq. 5)."""
+    g1, g2, alpha, w = (float(v) for v in params)
+    draine = g2 * (1.0 + alpha * (3.0 + 2.0 * g2 * g2) / 5.0) / (1.0 + alpha * (1.0 + 2.0 * g2 * g2) / 3.0)
+    return (1.0 - w) * g1 + w * draine
+
+
 def _clamp_g(g: float) -> float:
     """Cycles clamps |g| to 1 - 1e-3 for both lobes."""
     return math.copysign(min(abs(g), 1.0 - 1e-3), g)

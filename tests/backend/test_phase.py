@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from rpnn.phase import henyey_greenstein, mie_fit, phase_eval, phase_sample_cos
+from rpnn.phase import henyey_greenstein, mean_cosine, mie_fit, phase_eval, phase_sample_cos
 from rpnn.rng import seed_state
 
 PHASES = [henyey_greenstein(0.0), henyey_greenstein(0.857), henyey_greenstein(-0.5),
@@ -35,6 +35,13 @@ def test_phase_integrates_to_one(params):
     mu = _cos_grid(200000)
     pdf = _pdf_cos(params, mu)
     assert np.trapz(pdf, mu) == pytest.approx(1.0, abs=2e-3)
+
+
+@pytest.mark.parametrize("params", PHASES, ids=lambda p: f"g{p[0]:.2f}-w{p[3]:.2f}")
+def test_mean_cosine_is_the_integral_of_the_cosine(params):
+    # The conditioned network reads a Mie fit as its mean cosine: a wrong one picks the wrong g.
+    mu = _cos_grid(200000)
+    assert mean_cosine(params) == pytest.approx(float(np.trapz(_pdf_cos(params, mu) * mu, mu)), abs=2e-3)
 
 
 @pytest.mark.parametrize("params", PHASES, ids=lambda p: f"g{p[0]:.2f}-w{p[3]:.2f}")

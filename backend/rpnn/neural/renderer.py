@@ -24,6 +24,7 @@ from ..render import Progress, RenderResult
 from ..scene.build import RenderScene
 from ..tracing.image import render_samples
 from ..environment import ENV_LIT, sample_sky_directions
+from ..phase import mean_cosine
 from ..tracing.inscatter import estimate_inscattered
 from ..tracing.integrator import R2_ALPHA_1, R2_ALPHA_2, STREAM_SKY_QUERIES
 from ..tracing.pacing import Pacer
@@ -177,12 +178,13 @@ def _network_inscattered(scene: RenderScene, model: ModelFile, points: np.ndarra
 def _predict_channels(model: ModelFile, descriptor, medium) -> torch.Tensor:
     """(N, 3) L_i per colour channel. A conditioned network is asked once per distinct
     channel albedo (light transport separates by channel when only the albedo is
-    coloured), with the medium's Henyey-Greenstein g; an older one once for all."""
+    coloured), with the medium's mean cosine as g (a Mie fit's too: the orders the
+    network predicts follow the mean cosine, docs/rpnn.md); an older one once for all."""
     network = model.network
     if not network.config.conditioned:
         return network.predict(descriptor)[:, None].expand(-1, 3)
     device = descriptor.densities.device
-    g = torch.tensor(float(medium.phase[0]), device=device)
+    g = torch.tensor(mean_cosine(medium.phase), device=device)
     channels = [float(a) for a in medium.albedo]
     per_albedo = {a: network.predict(descriptor, torch.tensor(a, device=device), g) for a in set(channels)}
     return torch.stack([per_albedo[a] for a in channels], dim=-1)
