@@ -2,7 +2,7 @@
 
 Clouds of the held-out generator (rpnn.volume.generators.HELD_OUT: no model trains on
 it) at 128², one sun, black sky, each over the cases below: an albedo ladder at
-g = 0.857, g at albedo 1, and cloud sizes at albedo 1. Per case a converged
+g = 0.857, g at albedo 1, cloud sizes at albedo 1, and a Mie cloud. Per case a converged
 path-traced reference (delta tracking with a forced first scattering in the halo, as
 `rpnn bench rpnn`; max_bounces 16384) and the RPNN at the renderer's defaults for its
 sample count (the shipped model the scene needs, or --model); printed and written to
@@ -38,22 +38,31 @@ from ..volume.generators import HELD_OUT
 from .common import reference_noise
 from .rpnn import converged_reference, flip_noise_free, validation_scene
 
-# (albedo, HG g, cloud size in mean free paths as the model's domain measures it:
-# domain.cloud_size_mfp, the volume box's largest extent at the peak extinction).
-CASES = [(1.0, 0.857, 300.0), (0.95, 0.857, 300.0), (0.85, 0.857, 300.0),
-         (1.0, 0.0, 300.0), (1.0, 0.5, 300.0), (1.0, 0.857, 30.0), (1.0, 0.857, 1000.0)]
+# (albedo, phase function, cloud size in mean free paths as the model's domain measures
+# it: domain.cloud_size_mfp, the volume box's largest extent at the peak extinction). The
+# issue's cases (HG g), then a Mie cloud (Blender's default droplet, 20 um), which a
+# conditioned model reads as HG of its mean cosine.
+HG = "henyey_greenstein"
+CASES = [(1.0, {"type": HG, "g": 0.857}, 300.0), (0.95, {"type": HG, "g": 0.857}, 300.0),
+         (0.85, {"type": HG, "g": 0.857}, 300.0), (1.0, {"type": HG, "g": 0.0}, 300.0),
+         (1.0, {"type": HG, "g": 0.5}, 300.0), (1.0, {"type": HG, "g": 0.857}, 30.0),
+         (1.0, {"type": HG, "g": 0.857}, 1000.0), (1.0, {"type": "mie", "diameter_um": 20.0}, 300.0)]
 MAX_BOUNCES = 16384  # cut-off bias about 1% at 2000 mfp, less below (docs/rpnn.md, "Density")
 MEAN_TOLERANCE, RELMSE_TARGET, FLIP_TARGET = 0.03, 0.01, 0.05
 NOISE_SEED = 20_000  # the independent path-traced image that measures the reference's noise
 
 
-def case_scene(index: int, folder: Path, resolution: int, albedo: float, g: float, size_mfp: float) -> dict:
+def phase_label(phase: dict) -> str:
+    return f"g{phase['g']:g}" if phase["type"] == HG else f"mie{phase['diameter_um']:g}um"
+
+
+def case_scene(index: int, folder: Path, resolution: int, albedo: float, phase: dict, size_mfp: float) -> dict:
     """Held-out validation cloud `index` with the case's material, framed by a 100 mm
     lens (the held-out clouds fill the middle of their grid)."""
     data = validation_scene(index, folder, resolution, 2.0 * size_mfp, 1, generator=HELD_OUT, albedo=albedo)
     volume = data["volumes"][0]
-    volume["phase"] = {"type": "henyey_greenstein", "g": g}
-    volume["name"] += f", g {g:g}, {size_mfp:g} mfp"
+    volume["phase"] = dict(phase)
+    volume["name"] += f", {phase_label(phase)}, {size_mfp:g} mfp"
     data["camera"]["focal_length_mm"] = 100.0
     data["render"]["max_bounces"] = MAX_BOUNCES
     # validation_scene's density spans the grid; rescale to the size the domain check measures.
@@ -62,12 +71,12 @@ def case_scene(index: int, folder: Path, resolution: int, albedo: float, g: floa
     return data
 
 
-def measure_case(args: argparse.Namespace, index: int, albedo: float, g: float, size_mfp: float) -> dict:
-    name = f"held_out_{index}_a{albedo:g}_g{g:g}_{size_mfp:g}mfp"
-    data = case_scene(index, args.out, args.resolution, albedo, g, size_mfp)
+def measure_case(args: argparse.Namespace, index: int, albedo: float, phase: dict, size_mfp: float) -> dict:
+    name = f"held_out_{index}_a{albedo:g}_{phase_label(phase)}_{size_mfp:g}mfp"
+    data = case_scene(index, args.out, args.resolution, albedo, phase, size_mfp)
     scene_file = parse_scene(data)
     scene = build_render_scene(scene_file)
-    row = {"case": name, "cloud": index, "albedo": albedo, "g": g, "size_mfp": size_mfp}
+    row = {"case": name, "cloud": index, "albedo": albedo, "phase": phase, "size_mfp": size_mfp}
     key = {"scene": data, "bounces": MAX_BOUNCES}
     reference, seconds = converged_reference(scene, key, args.reference_samples, 7, args.out, name,
                                              max_bounces=MAX_BOUNCES)
@@ -110,8 +119,8 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     print(f"{'case':<36} {'model':<28} {'mean ratio':>10} {'relMSE':>8} {'FLIP':>6}  targets", flush=True)
     for index in range(args.clouds):
-        for albedo, g, size_mfp in CASES:
-            row = measure_case(args, index, albedo, g, size_mfp)
+        for albedo, phase, size_mfp in CASES:
+            row = measure_case(args, index, albedo, phase, size_mfp)
             rows.append(row)
             if "refused" in row:
                 print(f"{row['case']:<36} refused: {row['refused'][:80]}", flush=True)
