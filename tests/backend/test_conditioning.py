@@ -21,6 +21,7 @@ from rpnn.neural.model_io import ModelFile, load_model, save_model
 from rpnn.neural.network import CONDITIONED, GAMMA_ONLY, NetworkConfig, RadiancePredictor, albedo_feature
 from rpnn.neural.renderer import render_rpnn
 from rpnn.neural.train import Samples, trained_domain
+from rpnn.phase import mean_cosine, mie_fit
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.volume.procedural import CloudShape, cumulus
@@ -169,10 +170,32 @@ def test_conditioned_domain_accepts_its_ranges_and_refuses_the_rest(tmp_path):
         assert not any("albedo" in w for w in check_domain(model, scene_file, scene))
     for albedo, phase, message in (((0.7,) * 3, None, "outside the model's range"),
                                    ((1.0,) * 3, {"type": "henyey_greenstein", "g": 0.97}, "Henyey-Greenstein"),
-                                   ((1.0,) * 3, {"type": "mie", "diameter_um": 10.0}, "Henyey-Greenstein")):
+                                   ((1.0,) * 3, {"type": "mie", "diameter_um": 10.0}, "not Mie")):
         scene_file, scene = _scene(tmp_path, albedo, phase)
         with pytest.raises(RpnnError, match=message):
             check_domain(model, scene_file, scene)
+
+
+def test_mie_is_read_as_its_mean_cosine_where_the_model_records_it(tmp_path):
+    mie = {"type": "mie", "diameter_um": 20.0}
+    g = mean_cosine(mie_fit(20.0))
+    phase = {"type": "henyey_greenstein", "g": 0.475, "tolerance": 0.475}
+    measured = _echo_model({"albedo": [0.8, 1.0], "phase": {**phase, "mie": "measured 1% too dark"}})
+    scene_file, scene = _scene(tmp_path, (1.0,) * 3, mie)
+    (warning,) = check_domain(measured, scene_file, scene)
+    assert f"g = {g:.3f}" in warning and "measured 1% too dark" in warning
+    narrow = _echo_model({"albedo": [0.8, 1.0], "phase": {**phase, "g": 0.4, "tolerance": 0.4, "mie": "measured"}})
+    with pytest.raises(RpnnError, match="mean cosine"):  # 20 um droplets scatter at g 0.88: outside [0, 0.8]
+        check_domain(narrow, scene_file, scene)
+    # The network is asked at g = the mean cosine (the echo's log(1 + L_i) is 10 albedo + g).
+    echo = render_rpnn(scene, measured, 4, 1, direct_samples=1).rgba
+    zero_network = RadiancePredictor(NetworkConfig(2, 4))
+    with torch.no_grad():
+        for p in zero_network.parameters():
+            p.zero_()
+    base = render_rpnn(scene, ModelFile(zero_network, DescriptorConfig(2)), 4, 1, direct_samples=1).rgba
+    expected = 3.0 * np.expm1(np.float32(10.0) + np.float32(g)) * base[..., 3]
+    np.testing.assert_allclose(echo[..., 0] - base[..., 0], expected, rtol=1e-3, atol=1e-3)
 
 
 def test_shipped_models_claim_only_their_training_albedo(tmp_path):
@@ -239,6 +262,7 @@ def test_select_model_prefers_a_model_trained_for_the_scene(tmp_path, monkeypatc
     assert pick(40.0, albedo=[0.99] * 3, g=0.3) == "rpnn-general-k10-w64"
     assert pick(40.0, albedo=[0.7] * 3, g=0.857) == "rpnn-k5-w64"  # none covers: by size, the domain refuses
     assert pick(40.0) == "rpnn-k5-w64"
+    assert pick(40.0, albedo=[0.99] * 3, g=0.864, mie=True) == "rpnn-k5-w64"  # no model records Mie
 
 
 @pytest.mark.train

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from ..errors import RpnnError
+from ..phase import mean_cosine
 from ..scene.build import RenderScene
 from ..scene.format import SceneFile
 from .domain import check_domain, cloud_size_mfp, require_one_material
@@ -40,17 +41,19 @@ def _shipped() -> list[tuple[int, int, Path, dict]]:
     return found
 
 
-def covers(domain: dict, albedo: list[float] | None, g: float | None) -> bool:
+def covers(domain: dict, albedo: list[float] | None, g: float | None, mie: bool = False) -> bool:
     """Whether a model's trained domain holds every channel's albedo and the
-    Henyey-Greenstein g (None: not asked)."""
+    Henyey-Greenstein g (None: not asked), or for a Mie phase function (`mie`) its mean
+    cosine g, where the domain records Mie as measured."""
     lo, hi = domain.get("albedo", [0.0, 1.0])
     phase = domain.get("phase", {})
     return (albedo is None or all(lo - 1e-9 <= a <= hi + 1e-9 for a in albedo)) and \
-        (g is None or abs(g - phase.get("g", 0.0)) <= phase.get("tolerance", 0.0) + 1e-9)
+        (g is None or abs(g - phase.get("g", 0.0)) <= phase.get("tolerance", 0.0) + 1e-9) and \
+        (not mie or "mie" in phase)
 
 
 def select_model(size_mfp: float, width: int = DEFAULT_WIDTH, albedo: list[float] | None = None,
-                 g: float | None = None) -> Path:
+                 g: float | None = None, mie: bool = False) -> Path:
     """The shipped model of `width` with the fewest levels that still span the cloud
     (the most levels shipped if none does): model no more than the scene needs. Given
     the scene's albedo and Henyey-Greenstein g, models trained for them come first."""
@@ -58,7 +61,7 @@ def select_model(size_mfp: float, width: int = DEFAULT_WIDTH, albedo: list[float
     if not shipped:
         raise RpnnError(f"no shipped RPNN model of width {width} in '{MODELS}'",
                         "pass --model with a trained model (rpnn train writes OUT/model.safetensors)")
-    covering = sorted((levels, path) for levels, path, domain in shipped if covers(domain, albedo, g))
+    covering = sorted((levels, path) for levels, path, domain in shipped if covers(domain, albedo, g, mie))
     candidates = covering or sorted((levels, path) for levels, path, _ in shipped)
     needed = levels_needed(size_mfp)
     for levels, path in candidates:
@@ -74,8 +77,8 @@ def model_for_scene(model_path: Path | None, scene_file: SceneFile, scene: Rende
     if model_path is not None:
         return Path(model_path)
     spec = scene_file.volumes[0]
-    g = spec.phase.g if spec.phase.type == "henyey_greenstein" else None
-    return select_model(cloud_size_mfp(scene), albedo=[float(a) for a in spec.albedo], g=g)
+    return select_model(cloud_size_mfp(scene), albedo=[float(a) for a in spec.albedo],
+                        g=mean_cosine(scene.media[0].phase), mie=spec.phase.type == "mie")
 
 
 def load_for_scene(model_path: Path | None, scene_file: SceneFile, scene: RenderScene

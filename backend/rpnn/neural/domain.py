@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from ..errors import RpnnError
+from ..phase import mean_cosine
 from ..scene.build import RenderScene
 from ..scene.format import SceneFile
 from ..volume.grid import Medium
@@ -79,12 +80,21 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
     spec = scene_file.volumes[0]  # every volume has its material
     domain = model.domain
     phase = domain.get("phase", {})
-    if spec.phase.type != phase.get("type", "henyey_greenstein") or \
-            abs(spec.phase.g - phase.get("g", 0.0)) > phase.get("tolerance", 0.0):
+    # A Mie fit is read as Henyey-Greenstein of its mean cosine, by models measured so.
+    g = mean_cosine(scene.media[0].phase)
+    mie = spec.phase.type == "mie"
+    if (mie and "mie" not in phase) or (not mie and spec.phase.type != phase.get("type", "henyey_greenstein")) or \
+            abs(g - phase.get("g", 0.0)) > phase.get("tolerance", 0.0):
+        scene_phase = (f"Mie of {spec.phase.diameter_um:g} um droplets (mean cosine {g:.3f})" if mie
+                       else f"{spec.phase.type} g = {spec.phase.g}")
         raise RpnnError(f"volumes[0].phase: the model was trained for Henyey-Greenstein g = {phase.get('g')} "
-                        f"(+-{phase.get('tolerance')}), the scene has {spec.phase.type} g = {spec.phase.g}",
+                        f"(+-{phase.get('tolerance')}){'' if 'mie' in phase else ', not Mie'}, the scene has "
+                        f"{scene_phase}",
                         "set the volume's anisotropy to the model's g, train a model for this phase function, "
                         "or render with --method path_trace")
+    if mie:
+        warnings.append(f"volumes[0].phase: Mie of {spec.phase.diameter_um:g} um droplets is read by the network as "
+                        f"Henyey-Greenstein g = {g:.3f} (its mean cosine); {phase['mie']}")
     lo, hi = domain.get("albedo", [0.0, 1.0])
     if np.any(spec.albedo < lo - 1e-9) or np.any(spec.albedo > hi + 1e-9):
         # Between the trained albedo and a wider range measured with it: a warning naming the deficit.
