@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .compare import RELMSE_EPSILON
+from .environment import ENV_LIT
 from .errors import RpnnError
 from .render import render_path_traced
 from .scene.build import RenderScene
@@ -68,6 +69,7 @@ class PathCounts:
     shadow_steps: float
     suns: int
     truncated: float  # fraction of walks still going at WALK_STEPS
+    survive: float = 1.0  # the walk's Russian-roulette probability per scattering
 
     def vertices_up_to(self, limit: int) -> float:
         """Mean vertices per camera path when paths end after `limit` vertices."""
@@ -79,6 +81,16 @@ class PathCounts:
     def past(self, vertices: int) -> float:
         """Fraction of camera paths with more than `vertices` vertices."""
         return float(np.mean(self.vertices > vertices))
+
+    def reaching(self, bounces: int) -> float:
+        """Fraction of camera paths whose first `bounces` scatterings all collide without
+        roulette, as the RPNN's explicit bounces (which do not roulette) take them."""
+        return self.past(bounces) / self.survive ** bounces
+
+    def explicit_rays(self, bounces: int) -> float:
+        """Delta-tracked rays per camera path of `bounces` explicit bounces: one per bounce
+        while the earlier ones collided (the first that escapes is the last)."""
+        return sum(self.reaching(j) for j in range(bounces))
 
     def path_seconds(self, limit: int, inside: bool = False) -> float:
         """Predicted seconds of one path-traced camera path shading at most `limit` vertices
@@ -125,7 +137,10 @@ def pilot_scene(scene: RenderScene, width: int = PILOT_WIDTH) -> RenderScene:
     scale = min(1.0, width / max(camera.width, camera.height))
     small = dataclasses.replace(camera, width=max(2, round(camera.width * scale)),
                                 height=max(2, round(camera.height * scale)))
-    return dataclasses.replace(scene, camera=small)
+    pilot = dataclasses.replace(scene, camera=small)
+    # replace() drops the cached packed sky: share it, not a second packing (0.5 s and 256 MiB for a 4096 x 2048 map).
+    pilot.packed_sky = scene.packed_sky
+    return pilot
 
 
 def noise_per_sample(images: list[np.ndarray]) -> float:
@@ -198,12 +213,27 @@ def count_paths(scene: RenderScene, max_bounces: int, seed: int = PILOT_SEED) ->
                                       np.uint64(state), True)  # numba hands the state back as a Python int
             total += n
             counted += 1
-    return PathCounts(vertices, total / max(counted, 1), len(suns), truncated)
+    return PathCounts(vertices, total / max(counted, 1), len(suns), truncated, survive)
 
 
-def query_seconds(levels: int, weights: int) -> float:
-    """Predicted seconds of one network query: the descriptor's levels and the forward pass."""
-    return COST_PER_LEVEL * levels + COST_PER_WEIGHT * weights
+def query_seconds(levels: int, weights: int, evaluations: int = 1) -> float:
+    """Predicted seconds of one network query: the descriptor's levels and `evaluations`
+    forward passes (a conditioned network runs once per distinct channel albedo)."""
+    return COST_PER_LEVEL * levels + COST_PER_WEIGHT * weights * evaluations
+
+
+def rpnn_seconds_per_sample(counts: PathCounts, explicit_bounces: int, traced_paths: int, sky_queries: int,
+                            seconds_per_query: float, fallback_fraction: float, fallback_paths: int,
+                            fallback_bounces: int) -> float:
+    """Predicted seconds of one RPNN pixel sample, as rpnn.neural.renderer.render_rpnn spends them."""
+    # Per pixel: traced_paths paths cut after the explicit bounces, one camera ray, the explicit bounces' rays;
+    # per query point: a query per sun and sky direction, and (if out of distribution, for any light) the fallback.
+    points = counts.reaching(explicit_bounces)
+    fallback_path = counts.path_seconds(fallback_bounces, inside=True)
+    return (traced_paths * counts.path_seconds(explicit_bounces + 1) + COST_PER_PATH
+            + COST_PER_VERTEX * counts.explicit_rays(explicit_bounces)
+            + points * ((counts.suns + sky_queries) * seconds_per_query
+                        + fallback_fraction * fallback_paths * fallback_path))
 
 
 def known_error(model_path: Path, explicit_bounces: int, scene_file: SceneFile, datagen_albedo) -> tuple[float, float]:
@@ -268,7 +298,7 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
     from .neural.domain import check_domain
     from .neural.model_io import load_model
     from .neural.plan import explicit_bounces_for, plan_direct_samples
-    from .neural.renderer import render_rpnn
+    from .neural.renderer import SKY_DIRECTIONS, render_rpnn
 
     path = model_for_scene(model_path, scene_file, scene)  # the model the render will load
     model = load_model(path, device=scene.media[0].values.device)  # a broken model file is an error, not a refusal
@@ -307,14 +337,12 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
         bounces = explicit_bounces_for(samples)
     plan = plan_direct_samples(pilot, PILOT_SEED, direct_samples, bounces > 0)
     weights = sum(p.numel() for p in model.network.parameters())
-    queries = counts.past(bounces) * counts.suns
-    # Per pixel sample: the path-traced orders (cut after the explicit bounces), one more
-    # camera ray and the bounces to the query points, the queries, their fallback paths.
-    fallback_path = counts.path_seconds(int(model.domain.get("max_bounces", 256)), inside=True)
-    per_sample = (plan.count * counts.path_seconds(bounces + 1)
-                  + COST_PER_PATH + COST_PER_VERTEX * queries * bounces
-                  + queries * (query_seconds(model.descriptor.levels, weights)
-                               + fallback * fallback_paths * fallback_path))
+    evaluations = len(set(float(a) for a in scene.media[0].albedo)) if model.network.config.conditioned else 1
+    sky_queries = 0 if scene.packed_sky[ENV_LIT] == 0.0 else SKY_DIRECTIONS
+    queries = counts.reaching(bounces) * (counts.suns + sky_queries)
+    per_sample = rpnn_seconds_per_sample(counts, bounces, plan.count, sky_queries,
+                                         query_seconds(model.descriptor.levels, weights, evaluations), fallback,
+                                         fallback_paths, int(model.domain.get("max_bounces", 256)))
     pixels = scene.camera.width * scene.camera.height
     facts.update(rpnn_noise_per_sample=round(noise, 6), rpnn_known_relmse=round(floor, 6),
                  rpnn_known_brightness_bias=bias, rpnn_queries_per_sample=round(queries, 4),

@@ -103,3 +103,55 @@ def test_a_broken_model_file_is_an_error_not_a_refusal(tmp_path, capsys):
                  "--samples", "4", "--progress", "none"])
     assert code == 2 and "none.safetensors" in capsys.readouterr().err
     assert not out.exists()
+
+
+def _counts(suns: int, survive: float = 1.0) -> auto.PathCounts:
+    """Hand-made walk counts: 8 camera paths, 2 missing, with no shadow steps (so a path's
+    cost does not depend on the suns and only the queries do)."""
+    return auto.PathCounts(np.array([0, 0, 1, 1, 2, 3, 5, 8]), 0.0, suns, 0.0, survive)
+
+
+def test_explicit_bounces_are_per_query_point_and_only_queries_are_per_light():
+    per_query, fallback, paths = 50e-6, 0.25, 4
+
+    def seconds(suns, sky=0):
+        return auto.rpnn_seconds_per_sample(_counts(suns), 1, 2, sky, per_query, fallback, paths, 256)
+
+    points = 4 / 8  # camera paths whose one explicit bounce collides: those with 2 or more vertices
+    # A second sun adds one query per query point; the explicit bounce's ray and the
+    # fallback paths (one per point, whichever light's descriptor was outside) stay.
+    assert seconds(2) - seconds(1) == pytest.approx(points * per_query, rel=1e-9)
+    # A lit sky adds SKY_DIRECTIONS queries per query point.
+    assert seconds(1, sky=4) - seconds(1) == pytest.approx(4 * points * per_query, rel=1e-9)
+    # The explicit bounce traces one ray per camera collision (6 of 8 paths).
+    no_bounce = auto.rpnn_seconds_per_sample(_counts(1), 0, 2, 0, 0.0, 0.0, paths, 256)
+    traced = 2 * (_counts(1).path_seconds(2) - _counts(1).path_seconds(1))
+    bounce = auto.rpnn_seconds_per_sample(_counts(1), 1, 2, 0, 0.0, 0.0, paths, 256)
+    assert bounce - no_bounce - traced == pytest.approx(auto.COST_PER_VERTEX * 6 / 8, rel=1e-9)
+
+
+def test_explicit_bounce_counts_undo_the_walks_roulette():
+    # The walk kept a path with probability 1/2 per scattering; the renderer's explicit
+    # bounces do not roulette: of 2 paths past one vertex, 4 would have collided.
+    counts = _counts(1, survive=0.5)
+    assert counts.reaching(1) == pytest.approx(2 * counts.past(1))
+    assert counts.explicit_rays(2) == pytest.approx(counts.past(0) + 2 * counts.past(1))
+
+
+def test_a_lit_sky_adds_its_queries_to_the_rpnn_prediction(tmp_path):
+    path, _, _ = _scene(tmp_path, "medium", 16, density=75.0)
+    data = json.loads(path.read_text())
+    data["sky"] = {"radiance": [0.3, 0.4, 0.6]}
+    path.write_text(json.dumps(data))
+    scene_file = load_scene_file(path)
+    choice = auto.choose(scene_file, build_render_scene(scene_file), 64, scene_file.render.max_bounces,
+                         explicit_bounces=0)
+    from rpnn.neural.renderer import SKY_DIRECTIONS
+    # At the camera ray's collision: one query for the sun and one per sky direction.
+    assert choice.pilot["rpnn_queries_per_sample"] == pytest.approx(
+        choice.pilot["coverage"] * (1 + SKY_DIRECTIONS), abs=1e-3)
+
+
+def test_the_pilot_keeps_the_packed_sky(tmp_path):
+    _, _, scene = _scene(tmp_path, "medium", 32)
+    assert auto.pilot_scene(scene).packed_sky is scene.packed_sky  # not packed again
