@@ -64,12 +64,14 @@ PILOT_SEED = 0x5EED_A070
 @dataclass
 class PathCounts:
     """The path tracer's random walk on the pilot image: per camera ray its scatter
-    vertices (0 where it missed), shadow-ray tracking steps per vertex and sun."""
+    vertices (0 where it missed), shadow-ray tracking steps per vertex and sun, and per
+    vertex toward the sky map (0 without one: a uniform sky is met by escaping rays only)."""
     vertices: np.ndarray
     shadow_steps: float
     suns: int
     truncated: float  # fraction of walks still going at WALK_STEPS
     survive: float = 1.0  # the walk's Russian-roulette probability per scattering
+    sky_steps: float = 0.0
 
     def vertices_up_to(self, limit: int) -> float:
         """Mean vertices per camera path when paths end after `limit` vertices."""
@@ -96,7 +98,11 @@ class PathCounts:
         """Predicted seconds of one path-traced camera path shading at most `limit` vertices
         (`inside`: of a path that starts at a collision, as the RPNN's fallback paths do)."""
         v = self.vertices_up_to(limit) / (max(self.coverage(), 1e-9) if inside else 1.0)
-        return COST_PER_PATH + COST_PER_VERTEX * v + COST_PER_STEP * v * self.suns * self.shadow_steps
+        return COST_PER_PATH + COST_PER_VERTEX * v + COST_PER_STEP * v * self.steps_per_vertex()
+
+    def steps_per_vertex(self) -> float:
+        """Shadow-ray tracking steps per scatter vertex: toward every sun and the sky map."""
+        return self.suns * self.shadow_steps + self.sky_steps
 
 
 @dataclass
@@ -157,14 +163,16 @@ def count_paths(scene: RenderScene, max_bounces: int, seed: int = PILOT_SEED) ->
     """Walk the path tracer's paths from the pilot image's camera collisions with the
     shared kernels (delta-tracked collisions, phase sampling, the tracer's Russian roulette
     on the albedo) and count their vertices; count the ratio-tracking steps of the shadow
-    rays of SHADOW_PROBES vertices drawn uniformly from all of them."""
+    rays of SHADOW_PROBES vertices drawn uniformly from all of them, toward every sun and
+    toward one direction drawn from the sky map as the tracer's next-event estimate draws it."""
+    from .environment import ENV_WIDTH, sample_sky_directions
     from .neural.kernels import camera_collisions, scatter_onward
     from .rng import seed_state
     from .tracing.medium import tracking_steps
 
     camera = scene.camera
     args = scene.kernel_arguments()
-    values, majorants, rows, suns, _ = args
+    values, majorants, rows, suns, sky = args
     medium = scene.media[0]
     rng = np.random.default_rng(seed)
     hit = np.zeros((camera.height, camera.width), dtype=np.bool_)
@@ -204,16 +212,24 @@ def count_paths(scene: RenderScene, max_bounces: int, seed: int = PILOT_SEED) ->
             keep = np.argpartition(probe_keys, SHADOW_PROBES)[:SHADOW_PROBES]
             probe_keys, probe_points = probe_keys[keep], probe_points[keep]
     truncated = len(alive) / max(len(walk), 1) if steps == WALK_STEPS else 0.0
-    keep = np.argsort(probe_keys)[:SHADOW_PROBES]
+    probes = probe_points[np.argsort(probe_keys)[:SHADOW_PROBES]]
     counted, total = 0, 0
     state = seed_state(np.uint64(seed), np.uint64(1), np.uint64(0))
-    for x, y, z in probe_points[keep]:
+    for x, y, z in probes:
         for sun in suns:
             n, state = tracking_steps(values[0], majorants[0], rows[0], x, y, z, sun[0], sun[1], sun[2], math.inf,
                                       np.uint64(state), True)  # numba hands the state back as a Python int
             total += n
             counted += 1
-    return PathCounts(vertices, total / max(counted, 1), len(suns), truncated, survive)
+    sky_steps = 0.0
+    if sky[ENV_WIDTH] > 0.0 and sky[ENV_LIT] != 0.0 and len(probes):
+        toward, weights = np.zeros((len(probes), 1, 3)), np.zeros((len(probes), 1, 3))
+        sample_sky_directions(sky, rng.random((len(probes), 1, 2)), toward, weights)
+        for (x, y, z), (dx, dy, dz) in zip(probes, toward[:, 0]):
+            n, state = tracking_steps(values[0], majorants[0], rows[0], x, y, z, dx, dy, dz, math.inf,
+                                      np.uint64(state), True)
+            sky_steps += n / len(probes)
+    return PathCounts(vertices, total / max(counted, 1), len(suns), truncated, survive, sky_steps)
 
 
 def query_seconds(levels: int, weights: int, evaluations: int = 1) -> float:
@@ -277,7 +293,9 @@ def choose(scene_file: SceneFile, scene: RenderScene, samples: int, max_bounces:
                                        direct_samples, fallback_paths)
     facts = {"path_trace_noise_per_sample": round(pt_noise, 6), "coverage": round(counts.coverage(), 4),
              "path_trace_vertices_per_path": round(counts.vertices_up_to(max_bounces + 1), 3),
-             "shadow_steps_per_ray": round(counts.shadow_steps, 3), "walks_truncated": round(counts.truncated, 4),
+             "shadow_steps_per_ray": round(counts.shadow_steps, 3),
+             "sky_map_shadow_steps_per_vertex": round(counts.sky_steps, 3),
+             "walks_truncated": round(counts.truncated, 4),
              **rpnn_facts}
     if rpnn.refused is not None:
         return AutoChoice(pt, [pt, rpnn], target, f"path tracing: the RPNN is not a candidate: {rpnn.refused}",
@@ -380,7 +398,7 @@ def calibrate(widths: tuple[int, ...] = (32, 64), samples: int = 8) -> dict:
                     seconds = min(render_path_traced(scene, samples, 1, limit).seconds for _ in range(3))
                     v = counts.vertices_up_to(limit + 1)
                     paths = samples * pixels
-                    rows.append([paths, paths * v, paths * v * counts.suns * counts.shadow_steps])
+                    rows.append([paths, paths * v, paths * v * counts.steps_per_vertex()])
                     targets.append(seconds)
         medium = build_render_scene(load_scene_file(scene_copy(bench / "medium.json", 32, Path(tmp))))
     costs = _non_negative_fit(np.array(rows), np.array(targets))

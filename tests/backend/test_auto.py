@@ -10,6 +10,7 @@ import pytest
 from rpnn import auto
 from rpnn.bench.common import scene_copy
 from rpnn.cli import main
+from rpnn.image_io import write_exr
 from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 
@@ -155,3 +156,20 @@ def test_a_lit_sky_adds_its_queries_to_the_rpnn_prediction(tmp_path):
 def test_the_pilot_keeps_the_packed_sky(tmp_path):
     _, _, scene = _scene(tmp_path, "medium", 32)
     assert auto.pilot_scene(scene).packed_sky is scene.packed_sky  # not packed again
+
+
+def test_the_path_tracers_sky_map_shadow_rays_are_counted(tmp_path):
+    # The tracer samples a map at every vertex (a shadow ray), a uniform sky never.
+    path, _, _ = _scene(tmp_path, "medium", 16)
+    data = json.loads(path.read_text())
+    write_exr(tmp_path / "sky.exr", np.ones((8, 16, 4)))
+    data["version"], data["sky"] = 2, {"map": "sky.exr", "strength": 1.0}
+    path.write_text(json.dumps(data))
+    mapped = auto.count_paths(build_render_scene(load_scene_file(path)), 0)
+    data["sky"] = {"radiance": [1.0, 1.0, 1.0]}
+    path.write_text(json.dumps(data))
+    uniform = auto.count_paths(build_render_scene(load_scene_file(path)), 0)
+    assert uniform.sky_steps == 0.0
+    assert mapped.sky_steps > 1.0  # ratio tracking out of a 50-mean-free-path cloud takes many steps
+    assert mapped.steps_per_vertex() == pytest.approx(mapped.shadow_steps + mapped.sky_steps)
+    assert mapped.path_seconds(1) > uniform.path_seconds(1)
