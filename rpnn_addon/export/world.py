@@ -21,6 +21,9 @@ import bpy
 from .. import scene_schema as schema
 
 DEFAULT_BAKE_WIDTH = 1024  # map width in pixels; the height is half of it
+# The add-on setting's bounds: 64 pixels wide is 5.6 degrees a pixel; 8192 wide (33 Mpixels)
+# takes about 1.8 GiB in the backend (rpnn.environment.environment_bytes).
+MIN_BAKE_WIDTH, MAX_BAKE_WIDTH = 64, 8192
 BAKE_SAMPLES = 64  # Cycles samples per map pixel: the box filter averages a sun disc over its pixel
 # Bump when the bake's set-up changes, so that cached maps are made again.
 BAKE_VERSION = 1
@@ -28,9 +31,10 @@ BAKE_VERSION = 1
 
 def export_world(world: bpy.types.World | None, folder: Path, warnings: list[str],
                  bake_width: int = DEFAULT_BAKE_WIDTH) -> schema.Sky:
-    """The sky of `world`: black without one, a uniform radiance for a constant
-    Background (colour x strength), else a map baked into `folder` (`bake_width` x
-    `bake_width` / 2 pixels), reused while the world and the settings are unchanged."""
+    """The sky of `world` (original or evaluated): black without one, a uniform radiance
+    for a constant Background (colour x strength), else a map baked into `folder`
+    (`bake_width` x `bake_width` / 2 pixels), reused while the world and the settings
+    are unchanged."""
     if world is None:
         return schema.Sky()
     if not world.use_nodes or world.node_tree is None:
@@ -55,7 +59,7 @@ def export_world(world: bpy.types.World | None, folder: Path, warnings: list[str
     name = f"sky-{world_hash(world, bake_width)}.exr"
     path = Path(folder) / name
     if not path.is_file():
-        bake_world(world, path, bake_width)
+        bake_world(world.original, path, bake_width)
     return schema.Sky(map=name)
 
 
@@ -77,12 +81,29 @@ def _value_text(value) -> str:
                 bpy.path.abspath(value.filepath)) else "")
     if isinstance(value, bpy.types.ID):
         return f"id:{value.name}"
+    if isinstance(value, bpy.types.bpy_struct):  # a colour ramp, curves, image user, texture mapping
+        return _struct_text(value)
     if hasattr(value, "__len__") and not isinstance(value, str):
         try:
             return repr(tuple(value))
         except TypeError:
             return repr(value)
     return repr(value)
+
+
+def _struct_text(struct: bpy.types.bpy_struct) -> str:
+    """Nested settings (colour ramp stops, curve points, image user) by value: their repr
+    is a path, or for an evaluated world a memory address, and holds none of the values."""
+    parts = []
+    for prop in struct.bl_rna.properties:
+        if prop.identifier in ("rna_type", "select"):
+            continue
+        if prop.type == "COLLECTION":
+            items = ",".join(_value_text(item) for item in getattr(struct, prop.identifier))
+            parts.append(f"{prop.identifier}=[{items}]")
+        elif prop.type == "POINTER" or not prop.is_readonly:
+            parts.append(f"{prop.identifier}={_value_text(getattr(struct, prop.identifier))}")
+    return "{" + ";".join(parts) + "}"
 
 
 def _tree_text(tree: bpy.types.NodeTree, lines: list[str], seen: set) -> None:
@@ -92,12 +113,6 @@ def _tree_text(tree: bpy.types.NodeTree, lines: list[str], seen: set) -> None:
             if prop.is_readonly and prop.type != "POINTER" or prop.identifier in _SKIPPED_PROPERTIES:
                 continue
             lines.append(f"  {prop.identifier}={_value_text(getattr(node, prop.identifier, None))}")
-        for mapping in ("texture_mapping", "color_mapping"):
-            settings = getattr(node, mapping, None)
-            if settings is not None:
-                for prop in settings.bl_rna.properties:
-                    if not prop.is_readonly:
-                        lines.append(f"  {mapping}.{prop.identifier}={_value_text(getattr(settings, prop.identifier))}")
         for socket in node.inputs:
             if hasattr(socket, "default_value") and not socket.is_linked:
                 lines.append(f"  in {socket.identifier}={_value_text(socket.default_value)}")
@@ -115,7 +130,7 @@ def _tree_text(tree: bpy.types.NodeTree, lines: list[str], seen: set) -> None:
 _SKIPPED_PROPERTIES = {"location", "location_absolute", "width", "height", "dimensions", "select", "show_options",
                        "show_preview", "hide", "show_texture", "color", "use_custom_color", "label", "parent",
                        "color_tag", "warning_propagation", "rna_type", "inputs", "outputs", "internal_links",
-                       "texture_mapping", "color_mapping", "type"}
+                       "type"}
 
 
 def world_hash(world: bpy.types.World, bake_width: int) -> str:
@@ -127,8 +142,10 @@ def world_hash(world: bpy.types.World, bake_width: int) -> str:
 
 
 def bake_world(world: bpy.types.World, path: Path, width: int) -> None:
-    """Render `world` alone with Cycles into the equirectangular EXR `path` (written
-    under a temporary name, then renamed)."""
+    """Render the original `world` alone with Cycles into the equirectangular EXR `path`
+    (written under a temporary name, then renamed). An evaluated world renders black.
+    The render evaluates the world's animation at the context scene's current frame,
+    which during an animation render is the frame being rendered."""
     scene = bpy.data.scenes.new("rpnn-sky-bake")
     camera_data = bpy.data.cameras.new("rpnn-sky-bake")
     camera = bpy.data.objects.new("rpnn-sky-bake", camera_data)
