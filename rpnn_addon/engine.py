@@ -110,7 +110,7 @@ def backend_job(context: bpy.types.Context, depsgraph: bpy.types.Depsgraph, meth
     check_writable(output)
     seed = settings.seed + (scene.frame_current if settings.use_animated_seed else 0)
     result = export_scene(_EvaluatedContext(depsgraph), work_folder(scene) / "export", BACKEND_METHOD[method],
-                          samples, seed, settings.max_bounces)
+                          samples, seed, settings.max_bounces, sky_bake_width=settings.sky_bake_width)
     arguments = [str(result.scene_path), "-o", str(output), "--method", BACKEND_METHOD[method],
                  "--samples", str(samples), "--progress", "lines"]
     if settings.denoise:

@@ -2,11 +2,17 @@
 
 import bpy
 
+from .export.world import DEFAULT_BAKE_WIDTH, MAX_BAKE_WIDTH, MIN_BAKE_WIDTH
 from .scene_schema import DEFAULT_MAX_BOUNCES
 
 METHODS = [("AUTO", "Auto", "The backend picks the RPNN or the path tracer, whichever reaches the quality sooner"),
            ("RPNN", "RPNN", "Radiance-predicting neural network (fast)"),
            ("PATH_TRACE", "Path Trace", "The backend's reference volume path tracer")]
+
+
+def even_bake_width(_settings, value: int, _stored: int, _is_set: bool) -> int:
+    """The map is width x width / 2: an odd width rounds up to the next even one, within the bounds."""
+    return min(max(value + value % 2, MIN_BAKE_WIDTH), MAX_BAKE_WIDTH)
 
 
 class RPNNSceneSettings(bpy.types.PropertyGroup):
@@ -23,6 +29,12 @@ class RPNNSceneSettings(bpy.types.PropertyGroup):
         description="RPNN: scatterings path-traced before the network takes over. 0: smoothest at low sample "
                     "counts; 1: closer to the path-traced result at 128 samples and more (less of the network's "
                     "bias), noisier below")
+    sky_bake_width: bpy.props.IntProperty(
+        name="Sky Bake Width", default=DEFAULT_BAKE_WIDTH, min=MIN_BAKE_WIDTH, max=MAX_BAKE_WIDTH,
+        subtype="PIXEL", set_transform=even_bake_width,
+        description="Width in pixels of the map a World that is not a constant colour is baked into (height: "
+                    "half of it; even widths only). Wider keeps a Sky Texture's sun disc and an HDRI's detail "
+                    "sharper and costs more bake time and backend memory. Cached per world and width")
     seed: bpy.props.IntProperty(name="Seed", default=0, min=0)
     use_animated_seed: bpy.props.BoolProperty(
         name="Animated Seed", default=False,

@@ -15,6 +15,7 @@ def draw_rpnn_panel(layout: bpy.types.UILayout, context: bpy.types.Context) -> N
     layout.prop(settings, "method")
     layout.prop(settings, "samples")
     layout.prop(settings, "max_bounces")
+    layout.prop(settings, "sky_bake_width")
     layout.prop(settings, "denoise")
     layout.prop(settings, "use_animated_seed")
     if settings.method != "PATH_TRACE":

@@ -143,3 +143,71 @@ def test_an_exported_sky_texture_world_reads_back_in_the_backend(tmp_path):
     assert result["sky"]["map"].startswith("sky-") and result["sky"]["radiance"] == [0.0, 0.0, 0.0]
     scene = build_render_scene(load_scene_file(result["path"]))
     assert scene.environment.pixels.shape == (16, 32, 3) and scene.environment.pixels.max() > 0.0
+
+
+def test_the_sky_bake_width_setting_reaches_the_bake_and_is_cached_per_width(tmp_path):
+    # Through backend_job, the export of both the Render operator and the F12 engine.
+    result = run_blender(EXPORT + f"""
+        import json, os
+        from pathlib import Path
+        from rpnn_addon import engine
+        from rpnn_addon.export import world as world_export
+        from rpnn_addon.export.world import DEFAULT_BAKE_WIDTH
+        scene, _ = basic_scene({str(tmp_path)!r})
+        scene.rpnn.output_dir = {str(tmp_path / 'work')!r}
+        tree = scene.world.node_tree
+        sky = tree.nodes.new("ShaderNodeTexSky")
+        sky.sky_type = "MULTIPLE_SCATTERING"
+        tree.links.new(sky.outputs["Color"], tree.nodes["Background"].inputs["Color"])
+        settings = scene.rpnn
+        default = settings.sky_bake_width
+        rounded = {{}}
+        for asked in (101, 10, 100000):
+            settings.sky_bake_width = asked
+            rounded[asked] = settings.sky_bake_width
+        bakes = []
+        bake = world_export.bake_world
+        world_export.bake_world = lambda world, path, width: (bakes.append(width), bake(world, path, width))
+        maps = []
+        for width in (64, 128, 64):
+            settings.sky_bake_width = width
+            job = engine.backend_job(bpy.context, bpy.context.evaluated_depsgraph_get(), "PATH_TRACE", 1,
+                                     Path({str(tmp_path / 'out.exr')!r}))
+            maps.append(json.loads(open(job.arguments[0]).read())["sky"]["map"])
+        folder = os.path.dirname(job.arguments[0])
+        report(default=default, default_constant=DEFAULT_BAKE_WIDTH, rounded=rounded, bakes=bakes, maps=maps,
+               folder=folder, files=sorted(f for f in os.listdir(folder) if f.startswith(("sky-", ".sky-"))))
+    """, tmp_path)
+    assert result["default"] == result["default_constant"] == 1024
+    # Even widths within the bounds: the map is width x width / 2.
+    assert result["rounded"] == {"101": 102, "10": 64, "100000": 8192}
+    first, second, again = result["maps"]
+    assert first != second and again == first  # one file per width; the first width's file is used again
+    assert result["bakes"] == [64, 128]  # ... without baking it again
+    assert result["files"] == sorted([first, second])
+    for name, width in ((first, 64), (second, 128)):
+        pixels = read_exr(tmp_path / result["folder"] / name)
+        assert pixels.shape[:2] == (width // 2, width) and pixels[..., :3].max() > 0.0
+
+
+def test_the_cache_key_reads_nested_settings_by_value_for_original_and_evaluated_worlds(tmp_path):
+    result = run_blender(EXPORT + f"""
+        from rpnn_addon.export import world as world_export
+        scene, _ = basic_scene({str(tmp_path)!r})
+        tree = scene.world.node_tree
+        tree.nodes.new("ShaderNodeTexEnvironment")  # its image user is a nested struct
+        ramp = tree.nodes.new("ShaderNodeValToRGB")
+        tree.links.new(ramp.outputs["Color"], tree.nodes["Background"].inputs["Color"])
+        evaluated = scene.world.evaluated_get(bpy.context.evaluated_depsgraph_get())
+        lines = []
+        world_export._tree_text(evaluated.node_tree, lines, set())
+        hashes = [world_export.world_hash(scene.world, 64), world_export.world_hash(evaluated, 64)]
+        ramp.color_ramp.elements[1].color = (0.2, 0.4, 0.8, 1.0)
+        hashes.append(world_export.world_hash(scene.world, 64))
+        report(hashes=hashes, addresses=[line for line in lines if "0x" in line])
+    """, tmp_path)
+    original, evaluated, changed_ramp = result["hashes"]
+    # The engine hashes the evaluated world: the same key as the original, with no memory address in it
+    # (an address would miss the cache on every frame and in every session).
+    assert evaluated == original and result["addresses"] == []
+    assert changed_ramp != original  # a changed colour ramp stop bakes anew
