@@ -325,3 +325,92 @@ def test_sample_vdb_sequence_renders_headless_through_the_engine(tmp_path):
     frames = [read_exr(tmp_path / "frames" / f"000{n}.exr") for n in (1, 2, 3)]
     assert all(f.shape == (16, 24, 4) and f[..., 3].max() > 0.3 for f in frames)
     assert np.abs(frames[0][..., 3] - frames[2][..., 3]).max() > 0.05  # the cloud drifted
+
+
+# A world that needs a bake: red grows with the direction's z, green with its x, blue constant.
+GRADIENT_WORLD = """
+        tree = scene.world.node_tree
+        coordinates = tree.nodes.new("ShaderNodeTexCoord")  # a world's Generated is the ray's direction
+        xyz = tree.nodes.new("ShaderNodeSeparateXYZ")
+        tree.links.new(coordinates.outputs["Generated"], xyz.inputs[0])
+        combine = tree.nodes.new("ShaderNodeCombineColor")
+        for axis, channel in (("Z", "Red"), ("X", "Green")):
+            ramp = tree.nodes.new("ShaderNodeMath")
+            ramp.operation = "MULTIPLY_ADD"
+            ramp.inputs[1].default_value, ramp.inputs[2].default_value = 0.4, 0.5
+            tree.links.new(xyz.outputs[axis], ramp.inputs[0])
+            tree.links.new(ramp.outputs[0], combine.inputs[channel])
+        combine.inputs["Blue"].default_value = 0.3
+        tree.links.new(combine.outputs["Color"], tree.nodes["Background"].inputs["Color"])
+"""
+
+
+def _gradient_sky(directions: np.ndarray) -> np.ndarray:
+    return np.stack([0.5 + 0.4 * directions[..., 2], 0.5 + 0.4 * directions[..., 0],
+                     np.full(directions.shape[:-1], 0.3)], axis=-1)
+
+
+def test_a_baked_world_lights_the_frame_rendered_through_the_engine(tmp_path):
+    out = tmp_path / "sky.exr"
+    result = run_blender(ENGINE + f"""
+        scene, volume = basic_scene({str(tmp_path)!r}, resolution=(32, 24))
+        bpy.data.objects.remove(next(o for o in scene.objects if o.type == "LIGHT"))  # the sky alone lights it
+""" + GRADIENT_WORLD + f"""
+        exr_output(scene, {str(out)!r}, {str(tmp_path)!r})
+        scene.rpnn.method = "PATH_TRACE"
+        scene.rpnn.samples = 8
+        scene.rpnn.sky_bake_width = 256
+        bpy.context.view_layer.update()  # the camera's matrix_world
+        camera = scene.camera
+        corners = [list(camera.matrix_world @ v) for v in camera.data.view_frame(scene=scene)]
+        report(status=attempt(write_still=True), corners=corners, origin=list(camera.matrix_world.translation),
+               maps=sorted(p.name for p in (__import__("pathlib").Path({str(tmp_path)!r}) / "rpnn" / "Scene"
+                                            / "export").glob("sky-*.exr")))
+    """, tmp_path)
+    assert result["status"][0] == ["FINISHED"], result
+    assert len(result["maps"]) == 1
+    image = read_exr(out)
+    height, width = image.shape[:2]
+    assert (height, width) == (24, 32)
+    # Each pixel centre's camera ray: the view frame's corners are top right, bottom right, bottom left, top left.
+    top_right, _, bottom_left, top_left = (np.array(c) for c in result["corners"])
+    u = ((np.arange(width) + 0.5) / width)[None, :, None]
+    v = ((np.arange(height) + 0.5) / height)[:, None, None]
+    points = top_left + u * (top_right - top_left) + v * (bottom_left - top_left)
+    directions = points - np.array(result["origin"])
+    directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
+    background = image[..., 3] < 1e-3
+    assert 0.2 < background.mean() < 0.9
+    # The background is the world the engine baked (256 x 128 map: 1.4 degrees a pixel), in the ray's direction:
+    # a flipped or turned map shows in green (x spans +-0.35 across the frame) or red.
+    np.testing.assert_allclose(image[background][:, :3], _gradient_sky(directions)[background], rtol=0.03)
+    # No sun: the cloud is lit by the sky alone, and cannot be brighter than the sky's brightest radiance.
+    cloud = image[image[..., 3] > 0.5][:, :3].mean(axis=0)
+    assert (cloud > 0.05).all() and (cloud < [0.9, 0.9, 0.3]).all(), cloud
+
+
+def test_an_animated_baked_world_is_baked_at_each_frame(tmp_path):
+    fake = tmp_path / "fake-rpnn"
+    fake.write_text(f"#!{sys.executable}\n" + FAKE_BACKEND)
+    fake.chmod(0o755)
+    result = run_blender(ENGINE + f"""
+        scene, volume = basic_scene({str(tmp_path)!r})
+""" + GRADIENT_WORLD + f"""
+        exr_output(scene, {str(tmp_path / 'frames' / 'f_')!r}, {str(tmp_path)!r})
+        scene.rpnn.method = "PATH_TRACE"
+        scene.rpnn.sky_bake_width = 64
+        blue = combine.inputs["Blue"]
+        for frame, value in ((1, 0.3), (2, 0.6)):
+            blue.default_value = value
+            blue.keyframe_insert("default_value", frame=frame)
+        scene.frame_set(1)  # the UI's frame: the original world holds its values while frames 1..2 render
+        scene.frame_start, scene.frame_end = 1, 2
+        report(status=attempt(animation=True))
+    """, tmp_path, env={"RPNN_BACKEND": str(fake)})
+    assert result["status"][0] == ["FINISHED"], result
+    maps = [json.loads(p.read_text())["sky"]["map"] for p in sorted((tmp_path / "scenes").glob("scene_*.json"))]
+    assert len(maps) == 2 and maps[0] != maps[1]
+    export = tmp_path / "rpnn" / "Scene" / "export"
+    blues = [read_exr(export / name)[..., 2] for name in maps]
+    np.testing.assert_allclose(blues[0], 0.3, rtol=1e-5)
+    np.testing.assert_allclose(blues[1], 0.6, rtol=1e-5)  # frame 2's value, not the UI frame's
