@@ -16,6 +16,16 @@ from typing import Iterator, Mapping
 from .errors import RpnnError
 
 WRITE_FIX = ("free disk space, raise the file size limit (`ulimit -f`) or choose another output folder")
+FULL_DISK_ERRNOS = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
+
+
+def full_disk_message(exc: OSError) -> str | None:
+    """What to tell the user about a full disk, a file over the size limit or a full quota
+    outside the outputs' own writes (e.g. numba saving its kernel cache); None for any
+    other OSError."""
+    if exc.errno not in FULL_DISK_ERRNOS:
+        return None
+    return f"{exc.strerror} while writing '{exc.filename or 'a file'}'; no output written\n  fix: {WRITE_FIX}"
 
 
 def check_input_file(path: Path, what: str, fix: str = "check the path") -> Path:

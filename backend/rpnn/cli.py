@@ -8,7 +8,6 @@ earlier output file untouched.
 from __future__ import annotations
 
 import argparse
-import errno
 import math
 import os
 import signal
@@ -16,7 +15,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from .atomic import WRITE_FIX
+from .atomic import full_disk_message
 from .errors import RpnnError
 from .process import tune_for_rendering, use_kernel_cache_of_these_sources
 from .scene.schema import MAX_COUNT, MAX_SEED  # the scene file's ranges hold for the options too
@@ -345,11 +344,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rpnn: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        if exc.errno not in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+        message = full_disk_message(exc)
+        if message is None:
             raise
-        # a full disk outside the outputs' own writes, e.g. while numba saves its kernel cache
-        print(f"rpnn: error: {exc.strerror} while writing '{exc.filename or 'a file'}'; no output written\n"
-              f"  fix: {WRITE_FIX}", file=sys.stderr)
+        print(f"rpnn: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("rpnn: cancelled; no output written", file=sys.stderr)

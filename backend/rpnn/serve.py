@@ -3,18 +3,18 @@
 Each stdin line is a JSON list of `rpnn render` arguments; after each render one JSON
 line on stdout: the render's own summary, or {"error": ...}. Python, torch and the
 kernel cache are loaded once. stdin closed: exit 0; SIGTERM / Ctrl-C: exit 130 with the
-current render's output unwritten, as `rpnn render`.
+current render's output unwritten, as `rpnn render`. An unexpected exception (a bug)
+ends serve with its traceback, as it ends `rpnn render`.
 """
 
 from __future__ import annotations
 
 import argparse
-import errno
 import json
 import sys
 from typing import Callable
 
-from .atomic import WRITE_FIX
+from .atomic import full_disk_message
 from .errors import RpnnError
 
 
@@ -27,7 +27,11 @@ def serve(parser: argparse.ArgumentParser, render: Callable[[argparse.Namespace]
         if not line.strip():
             continue
         try:
-            argv = json.loads(line)
+            try:
+                argv = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise RpnnError(f"a serve request is not JSON ({exc})",
+                                "send one JSON list of `rpnn render` arguments per line") from None
             if not isinstance(argv, list) or not all(isinstance(a, str) for a in argv):
                 raise RpnnError(f"a serve request is {line.strip()[:80]!r}",
                                 "send one JSON list of `rpnn render` arguments per line")
@@ -38,12 +42,10 @@ def serve(parser: argparse.ArgumentParser, render: Callable[[argparse.Namespace]
                                 "send the arguments `rpnn render` accepts") from None
             render(args)
             sys.stdout.flush()
-        except ValueError as exc:
-            _reply({"error": f"a serve request is not JSON ({exc})"})
         except RpnnError as exc:
             _reply({"error": str(exc)})
         except OSError as exc:
-            if exc.errno not in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+            message = full_disk_message(exc)
+            if message is None:
                 raise
-            _reply({"error": f"{exc.strerror} while writing '{exc.filename or 'a file'}'; no output written\n"
-                             f"  fix: {WRITE_FIX}"})
+            _reply({"error": message})

@@ -37,3 +37,43 @@ def test_serve_answers_each_request_and_renders_as_rpnn_render(tmp_path):
     assert single.returncode == 0, single.stderr
     np.testing.assert_array_equal(read_exr(tmp_path / "c.exr"), read_exr(tmp_path / "single.exr"))
     assert np.abs(read_exr(tmp_path / "a.exr") - read_exr(tmp_path / "c.exr")).max() > 0  # the seeds reached it
+
+
+def _serve_in_process(monkeypatch, capsys, lines: list[str], render) -> list[dict]:
+    import io
+
+    from rpnn.cli import _parser
+    from rpnn.serve import serve
+
+    monkeypatch.setattr(sys, "stdin", io.StringIO("".join(line + "\n" for line in lines)))
+    serve(_parser(), render)
+    return [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+
+
+def test_only_a_request_that_is_not_json_is_called_not_json(tmp_path, monkeypatch, capsys):
+    def render(args):
+        raise ValueError("a bug inside the render")
+
+    # A ValueError from the render is a bug, not a bad request: it ends serve with its traceback (the
+    # add-on reports "the backend failed unexpectedly (ValueError: ...)"), as it ends `rpnn render`.
+    with pytest.raises(ValueError, match="a bug inside the render"):
+        _serve_in_process(monkeypatch, capsys, ["[1, 2", json.dumps(["scene.json", "-o", "out.exr"])], render)
+    replies = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(replies) == 1 and replies[0]["error"].startswith("a serve request is not JSON (")
+
+
+def test_serve_answers_a_full_disk_with_the_clis_message(tmp_path, monkeypatch, capsys):
+    import errno
+    import os
+
+    from rpnn.atomic import WRITE_FIX, full_disk_message
+
+    def render(args):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "numba-cache"))
+
+    replies = _serve_in_process(monkeypatch, capsys, [json.dumps(["scene.json", "-o", "out.exr"])], render)
+    assert len(replies) == 1
+    disk = replies[0]["error"]
+    assert disk == full_disk_message(OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp_path / "numba-cache")))
+    assert "numba-cache" in disk and WRITE_FIX in disk and "no output written" in disk
+    assert full_disk_message(OSError(errno.EACCES, "Permission denied")) is None  # not a full disk: raised
