@@ -241,6 +241,27 @@ def test_select_model_prefers_a_model_trained_for_the_scene(tmp_path, monkeypatc
     assert pick(40.0) == "rpnn-k5-w64"
 
 
+def test_the_catalogue_picks_a_model_exactly_when_its_domain_check_accepts_the_scene(tmp_path):
+    from rpnn.neural.catalogue import covers
+    from rpnn.neural.domain import DOMAIN_SLACK
+
+    domain = {"albedo": [0.9, 0.99], "phase": {"type": "henyey_greenstein", "g": 0.857, "tolerance": 0.0}}
+    model = _echo_model(domain)
+    # Just inside and just outside each bound: the slack is the same on both sides.
+    for albedo, g, inside in (((0.99 + DOMAIN_SLACK / 2,) * 3, 0.857, True),
+                              ((0.99 + 2 * DOMAIN_SLACK,) * 3, 0.857, False),
+                              ((0.9 - DOMAIN_SLACK / 2,) * 3, 0.857, True),
+                              ((0.95,) * 3, 0.857 + DOMAIN_SLACK / 2, True),  # refused by the domain check before
+                              ((0.95,) * 3, 0.857 + 2 * DOMAIN_SLACK, False),
+                              ((0.95,) * 3, 0.857 - 2 * DOMAIN_SLACK, False)):
+        scene_file, scene = _scene(tmp_path, albedo, {"type": "henyey_greenstein", "g": g})
+        try:
+            accepted = not any("trained for" in w for w in check_domain(model, scene_file, scene))
+        except RpnnError:
+            accepted = False
+        assert covers(domain, list(albedo), g) == accepted == inside, (albedo, g)
+
+
 @pytest.mark.train
 def test_a_trained_conditioned_model_is_brighter_at_higher_albedo(tmp_path):
     """Trained on a few conditioned clouds, the network has learnt that light grows with

@@ -9,7 +9,7 @@ from pathlib import Path
 from ..errors import RpnnError
 from ..scene.build import RenderScene
 from ..scene.format import SceneFile
-from .domain import check_domain, cloud_size_mfp, require_one_material
+from .domain import albedo_within, check_domain, cloud_size_mfp, phase_within, require_one_material
 from .model_io import ModelFile, load_model
 
 MODELS = Path(__file__).resolve().parent / "models"
@@ -42,11 +42,10 @@ def _shipped() -> list[tuple[int, int, Path, dict]]:
 
 def covers(domain: dict, albedo: list[float] | None, g: float | None) -> bool:
     """Whether a model's trained domain holds every channel's albedo and the
-    Henyey-Greenstein g (None: not asked)."""
+    Henyey-Greenstein g (None: not asked), by check_domain's rule."""
     lo, hi = domain.get("albedo", [0.0, 1.0])
-    phase = domain.get("phase", {})
-    return (albedo is None or all(lo - 1e-9 <= a <= hi + 1e-9 for a in albedo)) and \
-        (g is None or abs(g - phase.get("g", 0.0)) <= phase.get("tolerance", 0.0) + 1e-9)
+    return (albedo is None or albedo_within(albedo, lo, hi)) and \
+        (g is None or phase_within(domain, "henyey_greenstein", g))
 
 
 def select_model(size_mfp: float, width: int = DEFAULT_WIDTH, albedo: list[float] | None = None,

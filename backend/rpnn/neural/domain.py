@@ -72,6 +72,26 @@ def backlit_suns(scene: RenderScene) -> list[int]:
     return [i for i, sun in enumerate(scene.suns) if float(np.dot(forward, sun[0:3])) > cos_limit]
 
 
+# Slack on the domain's bounds: a bound and the scene's value reached by other float64
+# arithmetic (1 - 0.001 against 0.999, say) still compare as equal.
+DOMAIN_SLACK = 1e-9
+
+
+def albedo_within(albedo, lo: float, hi: float) -> bool:
+    """Whether every channel of `albedo` lies in [lo, hi] (with DOMAIN_SLACK): the one rule
+    for check_domain and the catalogue's choice."""
+    albedo = np.asarray(albedo, dtype=np.float64)
+    return bool(np.all(albedo >= lo - DOMAIN_SLACK) and np.all(albedo <= hi + DOMAIN_SLACK))
+
+
+def phase_within(domain: dict, phase_type: str, g: float) -> bool:
+    """Whether the model's domain holds the phase function `phase_type` with mean cosine g
+    (with DOMAIN_SLACK): the one rule for check_domain and the catalogue's choice."""
+    phase = domain.get("phase", {})
+    return phase_type == phase.get("type", "henyey_greenstein") and \
+        abs(g - phase.get("g", 0.0)) <= phase.get("tolerance", 0.0) + DOMAIN_SLACK
+
+
 def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) -> list[str]:
     """Refuse what the model cannot render; return warnings for what it renders less well."""
     warnings = []
@@ -79,17 +99,16 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
     spec = scene_file.volumes[0]  # every volume has its material
     domain = model.domain
     phase = domain.get("phase", {})
-    if spec.phase.type != phase.get("type", "henyey_greenstein") or \
-            abs(spec.phase.g - phase.get("g", 0.0)) > phase.get("tolerance", 0.0):
+    if not phase_within(domain, spec.phase.type, spec.phase.g):
         raise RpnnError(f"volumes[0].phase: the model was trained for Henyey-Greenstein g = {phase.get('g')} "
                         f"(+-{phase.get('tolerance')}), the scene has {spec.phase.type} g = {spec.phase.g}",
                         "set the volume's anisotropy to the model's g, train a model for this phase function, "
                         "or render with --method path_trace")
     lo, hi = domain.get("albedo", [0.0, 1.0])
-    if np.any(spec.albedo < lo - 1e-9) or np.any(spec.albedo > hi + 1e-9):
+    if not albedo_within(spec.albedo, lo, hi):
         # Between the trained albedo and a wider range measured with it: a warning naming the deficit.
         tolerated_lo, tolerated_hi = domain.get("albedo_tolerated", [lo, hi])
-        if np.any(spec.albedo < tolerated_lo - 1e-9) or np.any(spec.albedo > tolerated_hi + 1e-9):
+        if not albedo_within(spec.albedo, tolerated_lo, tolerated_hi):
             raise RpnnError(f"volumes[0].albedo {spec.albedo.tolist()} is outside the model's range [{lo}, {hi}]",
                             "use an albedo in that range, train a model for it, or render with --method path_trace")
         warnings.append(f"volumes[0].albedo {spec.albedo.tolist()} is outside the albedo the model was trained "
