@@ -123,15 +123,13 @@ def backend_job(context: bpy.types.Context, depsgraph: bpy.types.Depsgraph, meth
     return BackendJob(configured_backend(context), arguments, output, result.warnings)
 
 
-def run_backend(job: BackendJob, cancelled: Callable[[], bool], progress: Callable[[Progress], None]) -> bool:
-    """Run the job's backend to its end, polling `cancelled` and reporting `progress`;
-    False when cancelled (the process is ended and has written nothing)."""
+def run_backend(job: BackendJob, progress: Callable[[Progress], None]) -> None:
+    """Run the job's backend to its end in a process of its own, reporting `progress` (the
+    synchronous `bpy.ops.rpnn.render` of scripts: nothing to poll for Esc). Any exception
+    here, a KeyboardInterrupt included, ends the process, which then writes nothing."""
     process = BackendProcess(job.command)
     try:
         while process.poll() is None:
-            if cancelled():
-                process.cancel()
-                return False
             progress(process.progress)
             time.sleep(0.05)
     except BaseException:
@@ -139,7 +137,6 @@ def run_backend(job: BackendJob, cancelled: Callable[[], bool], progress: Callab
         raise
     if process.wait() != 0:
         raise BackendError(process.error_message())
-    return True
 
 
 # The engine's backend, kept from frame to frame of a render job (ended on render_complete / render_cancel):
@@ -155,7 +152,9 @@ def close_server() -> None:
 
 
 def run_frame(job: BackendJob, cancelled: Callable[[], bool], progress: Callable[[Progress], None]) -> bool:
-    """run_backend through the kept backend process (started if there is none)."""
+    """The job through the kept backend process (started if there is none), polling
+    `cancelled` and reporting `progress`; False when cancelled (the process is ended and
+    has written nothing)."""
     global _server
     if _server is None or _server.poll() is not None or _server.backend != job.backend:
         close_server()

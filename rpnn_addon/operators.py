@@ -72,7 +72,7 @@ class RPNN_OT_render(_BackendRender, bpy.types.Operator):
                 print(f"RPNN: {progress.stage} {100 * printed:.0f}%", flush=True)
 
         try:
-            run_backend(self.prepare(context), lambda: False, show)
+            run_backend(self.prepare(context), show)
             self.finish(context)
         except (BackendError, ExportError) as exc:
             self.report({"ERROR"}, str(exc))
