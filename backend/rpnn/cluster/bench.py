@@ -19,19 +19,18 @@ import time
 from pathlib import Path
 
 from ..process import set_threads, use_kernel_cache_of_these_sources
-from .ray_datagen import generate_on_ray, import_ray
+from .ray_datagen import generate_on_ray, import_ray, shard_task, sources_digest
 
 LOOPBACK_ONLY = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
 
 
-def _one_thread_shard(config, split: str, index: int, folder: str) -> None:
-    """One shard on one thread, written by the process that made it: the task of the
-    local process pool, and of the Ray design where workers write to shared storage."""
-    use_kernel_cache_of_these_sources()
-    set_threads(1)
-    from ..neural.datagen import encode_shard, generate_shard, shard_path, write_shard
+def _one_thread_shard(config, split: str, index: int, folder: str, digest: str) -> None:
+    """One shard on one thread, made by Ray's task body and written by the process that
+    made it: the task of the local process pool, and of the Ray design where workers
+    write to shared storage."""
+    from ..neural.datagen import shard_path, write_shard
 
-    write_shard(shard_path(Path(folder), index), encode_shard(generate_shard(config, split, index), split))
+    write_shard(shard_path(Path(folder), index), shard_task(config, split, index, digest, 1))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -54,6 +53,7 @@ def main(argv: list[str] | None = None) -> None:
     ray.init(num_cpus=args.cpus, include_dashboard=False, object_store_memory=100 << 20,
              _node_ip_address="127.0.0.1", logging_level="WARNING")
     writing = ray.remote(num_cpus=1, max_retries=3)(_one_thread_shard)
+    digest = sources_digest()
     pool = concurrent.futures.ProcessPoolExecutor(args.cpus, mp_context=multiprocessing.get_context("spawn"))
     seconds: dict[str, list[float]] = {"local": [], "local processes": [], "ray, driver writes": [],
                                        "ray, workers write": []}
@@ -63,12 +63,12 @@ def main(argv: list[str] | None = None) -> None:
         if name == "local":
             generate(folder, "train", first + args.shards, config)  # the warm-up's shards are there
         elif name == "local processes":
-            list(pool.map(_one_thread_shard, *zip(*[(config, "train", i, str(folder))
+            list(pool.map(_one_thread_shard, *zip(*[(config, "train", i, str(folder), digest)
                                                     for i in missing_shards(folder, first + args.shards)])))
         elif name == "ray, driver writes":
             generate_on_ray(folder, "train", first + args.shards, config, "auto")
         else:
-            ray.get([writing.remote(config, "train", i, str(folder))
+            ray.get([writing.remote(config, "train", i, str(folder), digest)
                      for i in missing_shards(folder, first + args.shards)])
         seconds[name].append(time.perf_counter() - started)
         assert not missing_shards(folder, first + args.shards)
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
         generate(warm, "train", args.cpus, config)
         generate_on_ray(Path(scratch) / "warm-ray", "train", 2 * args.cpus, config, "auto")
         (Path(scratch) / "warm-pool").mkdir()
-        list(pool.map(_one_thread_shard, *zip(*[(config, "train", i, str(Path(scratch) / "warm-pool"))
+        list(pool.map(_one_thread_shard, *zip(*[(config, "train", i, str(Path(scratch) / "warm-pool"), digest)
                                                 for i in range(2 * args.cpus)])))
         names = list(seconds)
         for r in range(args.rounds):
