@@ -252,14 +252,14 @@ def rpnn_seconds_per_sample(counts: PathCounts, explicit_bounces: int, traced_pa
                         + fallback_fraction * fallback_paths * fallback_path))
 
 
-def known_error(model_path: Path, explicit_bounces: int, scene_file: SceneFile, datagen_albedo) -> tuple[float, float]:
+def known_error(model_path: Path, explicit_bounces: int, scene_file: SceneFile, trained_albedo) -> tuple[float, float]:
     """(relative brightness bias, relMSE floor per unit of cloud coverage) a model is known
     to render this scene with: its measured floor, and the measured darkening for an albedo
     away from its training albedo or a sky (unknown models: the worst shipped floor)."""
     floors = MODEL_RELMSE_FLOOR.get(model_path.stem)
     floor = (max(f[min(explicit_bounces, 1)] for f in MODEL_RELMSE_FLOOR.values()) if floors is None
              else floors[min(explicit_bounces, 1)]) / FLOOR_COVERAGE
-    trained = np.atleast_1d(np.asarray(datagen_albedo, dtype=np.float64))
+    trained = np.atleast_1d(np.asarray(trained_albedo, dtype=np.float64))
     albedo = np.asarray(scene_file.volumes[0].albedo, dtype=np.float64)
     lo, hi = float(trained.min()), float(trained.max())
     distance = float(np.max(np.maximum(lo - albedo, 0.0) + np.maximum(albedo - hi, 0.0)))
@@ -324,16 +324,17 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
         check_domain(model, scene_file, scene)
     except RpnnError as exc:
         return Candidate("rpnn", model=path, refused=exc.problem), {}
-    datagen_albedo = model.info.get("datagen", {}).get("albedo", model.domain.get("albedo", [0.0, 1.0]))
+    # The trained albedo range (a conditioned model's data spans one; datagen's `albedo` is then unused).
+    trained_albedo = model.domain.get("albedo", [0.0, 1.0])
     coverage = counts.coverage()
     bounces = 0 if explicit_bounces == "auto" else int(explicit_bounces)
     facts: dict = {}
     for attempt in range(2):  # `auto` explicit bounces depend on the samples, which depend on the estimator's noise
-        bias, floor = known_error(path, bounces, scene_file, datagen_albedo)
+        bias, floor = known_error(path, bounces, scene_file, trained_albedo)
         if bias > BIAS_TOLERANCE:
             return Candidate("rpnn", model=path, refused=(
                 f"its known brightness error on this scene is {bias:.0%} (albedo "
-                f"{max(scene_file.volumes[0].albedo):g} against the training albedo {datagen_albedo}, "
+                f"{max(scene_file.volumes[0].albedo):g} against the training albedo {trained_albedo}, "
                 f"{'a sky' if _has_sky(scene_file) else 'no sky'}), more than the "
                 f"{BIAS_TOLERANCE:.0%} Auto accepts")), facts
         floor *= coverage

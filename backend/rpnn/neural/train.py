@@ -162,7 +162,8 @@ def _save_final(out: Path, network: RadiancePredictor, args: argparse.Namespace,
                 ood: tuple[DescriptorDistribution, dict]) -> None:
     domain = {**trained_domain(datagen), "cloud_size_mfp": datagen["cloud_size_mfp"],
               "max_bounces": datagen["max_bounces"],
-              "sky": "not learned: sky light reaches the cloud only through the camera ray"}
+              "sky": "not trained on: a sky's multiply scattered light is predicted as sampled directional lights "
+                     "(docs/sky.md)"}
     info = {"training_samples": samples, "validation_samples": validation_samples, "epoch": record["epoch"],
             "training_seconds": record["seconds"], "validation_loss": record["validation_loss"],
             "validation_noise_floor": floor, "settings": settings, "datagen": datagen,
