@@ -152,19 +152,20 @@ def reference_noise_flip(signal: np.ndarray, path_traced: np.ndarray, path_trace
 
 
 def flip_noise_free(image: np.ndarray, reference: np.ndarray, reference_samples: int,
-                    path_traced: np.ndarray, path_traced_samples: int) -> float:
+                    path_traced: np.ndarray, path_traced_samples: int, mask: np.ndarray | None = None) -> float:
     """FLIP of `image` against the reference with the reference's noise extrapolated away.
 
     Blends (1 - c) reference + c path_traced of an independent path-traced image have
     f = (1 - c)^2 + c^2 R / p = 1, 2, 3 times the reference's noise variance (R, p the
     sample counts); FLIP against them is fitted linearly in f and read at f = 0. An
-    estimate: it removes most, not all, of the reference noise's share (docs/benchmarks.md)."""
+    estimate: it removes most, not all, of the reference noise's share (docs/benchmarks.md).
+    FLIP is averaged over the pixels of `mask` if given."""
     ratio = reference_samples / path_traced_samples
     factors = (1.0, 2.0, 3.0)
     flips = []
     for f in factors:
         c = (1.0 + math.sqrt(1.0 + (1.0 + ratio) * (f - 1.0))) / (1.0 + ratio) if f > 1.0 else 0.0
-        flips.append(hdr_flip(image, (1.0 - c) * reference + c * path_traced))
+        flips.append(hdr_flip(image, (1.0 - c) * reference + c * path_traced, mask))
     intercept = np.polyfit(factors, flips, 1)[1]
     return max(float(intercept), 0.0)
 
