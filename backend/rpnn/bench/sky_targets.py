@@ -1,0 +1,233 @@
+"""The RPNN under a sky: the targets of issue 23 (docs/sky.md, "Targets").
+
+Held-out validation clouds (rpnn.bench.generalization.case_scene: HG g = 0.857, at
+albedo 1.0 and 0.9 and 30 and 300 mean free paths) at 128², each under six lightings:
+a uniform blue sky (0.3, 0.4, 0.6) without a sun and with the cloud's own sun
+(3 W/m²); Blender 5.0's multiple-scattering Sky Texture (samples/skies, baked by
+samples/make_sky_maps.py) with its sun disc in the map and no sun lamp, or with the
+disc off and a sun lamp that carries the disc's irradiance from its direction; the
+project's painted HDRI (rpnn.environment.painted_sky) alone and with a 3 W/m² lamp
+from its painted sun. Each map is turned about +Z so that its sun has the azimuth of
+the cloud's own sun. Per case a converged path-traced reference (as
+rpnn.bench.generalization; max_bounces 16384) and the RPNN at the renderer's defaults
+(the shipped model the scene needs, or --model). Measured over the cloud's pixels
+(reference alpha > 0.5; the sky seen around the cloud is the same map in both images
+and would dilute every error): mean ratio, relMSE and HDR-FLIP, the last two with the
+reference's noise removed, and whether the targets (mean within 3%, relMSE <= 0.01,
+FLIP <= 0.05) hold. Refusals are reported with their reason. Printed and written to
+OUT/sky_targets.json; references are kept in OUT and reused. Run:
+`python -m rpnn.bench.sky_targets --out bench-out/sky_targets`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..compare import hdr_flip, relmse
+from ..environment import LUMINANCE, painted_sky
+from ..errors import RpnnError
+from ..image_io import read_exr, to_srgb8, write_exr, write_png
+from ..neural.catalogue import load_for_scene
+from ..neural.plan import explicit_bounces_for
+from ..neural.renderer import render_rpnn
+from ..process import set_threads
+from ..render import render_path_traced
+from ..scene.build import build_render_scene
+from ..scene.format import parse_scene
+from .common import reference_noise
+from .generalization import FLIP_TARGET, HG, MAX_BOUNCES, MEAN_TOLERANCE, NOISE_SEED, RELMSE_TARGET, case_scene
+from .rpnn import converged_reference, flip_noise_free
+
+SKIES = Path(__file__).resolve().parents[3] / "samples" / "skies"
+SKY_TEXTURE_DISC, SKY_TEXTURE_NO_DISC = "sky_texture_disc.exr", "sky_texture_no_disc.exr"
+PAINTED = "painted_sky.exr"
+# At 64 pixels wide painted_sky's sun carries 0.46 W/m²; at wider maps it carries less
+# (its radiance falls as 1 / scale² while its one pixel shrinks too).
+PAINTED_WIDTH = 64
+UNIFORM_SKY = [0.3, 0.4, 0.6]
+LAMP_IRRADIANCE = [3.0, 3.0, 3.0]  # the validation clouds' sun, and the lamp beside the painted HDRI
+PHASE = {"type": HG, "g": 0.857}
+LIGHTINGS = ["uniform_sky", "uniform_sky_sun", "sky_texture_disc", "sky_texture_sun", "hdri", "hdri_sun"]
+CLOUD_ALPHA = 0.5  # reference alpha above it: the cloud's body, where less than half is sky seen through it
+
+
+def _pixel_directions(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Map-space direction of every pixel centre (H, W, 3) and every pixel's exact solid
+    angle (H,), in the Environment Texture convention of rpnn.environment."""
+    theta = (np.arange(height) + 0.5) * math.pi / height
+    phi = math.pi - 2.0 * math.pi * (np.arange(width) + 0.5) / width
+    directions = np.stack(np.broadcast_arrays(np.sin(theta)[:, None] * np.cos(phi)[None],
+                                              np.sin(theta)[:, None] * np.sin(phi)[None],
+                                              np.cos(theta)[:, None]), -1)
+    solid_angle = 2.0 * math.pi / width * 2.0 * np.sin(theta) * math.sin(math.pi / (2.0 * height))
+    return directions, solid_angle
+
+
+def sun_of_maps(with_sun: np.ndarray, without_sun: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The sun one map holds more than the other: its map-space direction toward the sun
+    (luminance-weighted mean of the differing pixels' centres) and its RGB irradiance
+    (the difference integrated over the sphere), as the path tracer sees the map."""
+    difference = np.maximum(with_sun[..., :3].astype(np.float64) - without_sun[..., :3].astype(np.float64), 0.0)
+    directions, solid_angle = _pixel_directions(*difference.shape[:2])
+    power = difference * solid_angle[:, None, None]
+    if not power.any():
+        raise RpnnError("the two Sky Texture maps are equal: there is no sun disc to turn into a lamp",
+                        "bake them again with samples/make_sky_maps.py")
+    toward = np.einsum("hw,hwc->c", power @ LUMINANCE, directions)
+    return toward / np.linalg.norm(toward), power.sum(axis=(0, 1))
+
+
+def _rotated(toward_in_map: np.ndarray, rotation: float) -> np.ndarray:
+    """World direction of a map-space one: the map is looked up at Rz(rotation) d."""
+    c, s = math.cos(rotation), math.sin(rotation)
+    x, y, z = toward_in_map
+    return np.array([c * x + s * y, -s * x + c * y, z])
+
+
+def _rotation_to(toward_in_map: np.ndarray, toward_sun: np.ndarray) -> float:
+    """The map's rotation that puts its sun at the azimuth of `toward_sun`, in [-π, π]."""
+    angle = math.atan2(toward_in_map[1], toward_in_map[0]) - math.atan2(toward_sun[1], toward_sun[0])
+    return math.remainder(angle, 2.0 * math.pi)
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+class Skies:
+    """The maps of the lighting cases: the committed Sky Texture pair and the painted
+    HDRI written into OUT, with their suns."""
+
+    def __init__(self, folder: Path, out: Path):
+        disc, no_disc = folder / SKY_TEXTURE_DISC, folder / SKY_TEXTURE_NO_DISC
+        for path in (disc, no_disc):
+            if not path.is_file():
+                raise RpnnError(f"the Sky Texture map '{path}' is missing",
+                                "run `.venv/bin/python samples/make_sky_maps.py` or pass --skies")
+        self.disc, self.no_disc = disc.resolve(), no_disc.resolve()
+        self.sky_texture_sun, self.sky_texture_irradiance = sun_of_maps(read_exr(disc), read_exr(no_disc))
+        pixels = painted_sky(PAINTED_WIDTH)
+        self.painted = (out / PAINTED).resolve()
+        write_exr(self.painted, np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], -1))
+        row, column = np.unravel_index(np.argmax(pixels @ LUMINANCE), pixels.shape[:2])
+        self.painted_sun = _pixel_directions(*pixels.shape[:2])[0][row, column]
+        self.digests = {str(p): _digest(p) for p in (self.disc, self.no_disc, self.painted)}
+
+    def light(self, data: dict, lighting: str) -> None:
+        """Set `data`'s sky and suns for `lighting`; the case's own sun gives the azimuth."""
+        own_sun = data["suns"][0]
+        toward_sun = -np.asarray(own_sun["direction"], dtype=np.float64)
+        data["version"] = 2
+        if lighting.startswith("uniform_sky"):
+            data["sky"] = {"radiance": list(UNIFORM_SKY)}
+            data["suns"] = [own_sun] if lighting == "uniform_sky_sun" else []
+            return
+        if lighting.startswith("sky_texture"):
+            toward_in_map, irradiance = self.sky_texture_sun, self.sky_texture_irradiance
+            path = self.disc if lighting == "sky_texture_disc" else self.no_disc
+        else:
+            toward_in_map, irradiance, path = self.painted_sun, np.array(LAMP_IRRADIANCE), self.painted
+        rotation = _rotation_to(toward_in_map, toward_sun)
+        data["sky"] = {"map": str(path), "strength": 1.0, "rotation": rotation}
+        lamp = {"direction": (-_rotated(toward_in_map, rotation)).tolist(), "irradiance": irradiance.tolist(),
+                "angle": 0.0}
+        data["suns"] = [lamp] if lighting.endswith("_sun") else []
+
+
+def measure_case(args: argparse.Namespace, skies: Skies, index: int, albedo: float, size_mfp: float,
+                 lighting: str) -> dict:
+    name = f"held_out_{index}_a{albedo:g}_{size_mfp:g}mfp_{lighting}"
+    data = case_scene(index, args.out, args.resolution, albedo, PHASE, size_mfp)
+    skies.light(data, lighting)
+    scene_file = parse_scene(data)
+    scene = build_render_scene(scene_file)
+    row = {"case": name, "cloud": index, "albedo": albedo, "size_mfp": size_mfp, "lighting": lighting,
+           "sky": data["sky"], "suns": data["suns"]}
+    key = {"scene": data, "bounces": MAX_BOUNCES, "map": skies.digests.get(data["sky"].get("map"))}
+    reference, seconds = converged_reference(scene, key, args.reference_samples, 7, args.out, name,
+                                             max_bounces=MAX_BOUNCES)
+    cloud = reference[..., 3] > CLOUD_ALPHA
+    independent = render_path_traced(scene, args.noise_samples, NOISE_SEED, MAX_BOUNCES).rgba
+    row.update(reference_seconds=seconds, cloud_pixels=int(cloud.sum()),
+               reference_cloud_mean=reference[..., :3][cloud].astype(np.float64).mean(axis=0).tolist())
+    if not cloud.any():
+        return {**row, "refused": f"no pixel of the reference has alpha above {CLOUD_ALPHA}: nothing to measure"}
+    noise = reference_noise([{"relmse": relmse(independent, reference, mask=cloud), "spp": args.noise_samples}],
+                            args.reference_samples)
+    row["reference_relmse_noise"] = noise
+    try:
+        model, path, warnings = load_for_scene(args.model, scene_file, scene)
+    except RpnnError as exc:
+        return {**row, "refused": str(exc).strip().splitlines()[0]}
+    bounces = explicit_bounces_for(args.samples)
+    image = render_rpnn(scene, model, args.samples, 1, explicit_bounces=bounces)
+    write_png(args.out / f"{name}_rpnn.png", to_srgb8(image.rgba[..., :3]))
+    rgb, ref = image.rgba[..., :3].astype(np.float64), reference[..., :3].astype(np.float64)
+    ratio = float(rgb[cloud].mean() / ref[cloud].mean())
+    error = max(relmse(rgb, ref, mask=cloud) - noise, 0.0)
+    flip = flip_noise_free(image.rgba, reference, args.reference_samples, independent, args.noise_samples,
+                           mask=cloud)
+    return {**row, "model": path.name, "warnings": warnings, "samples": args.samples, "explicit_bounces": bounces,
+            "seconds": image.seconds, "mean_ratio": ratio, "relmse": error, "flip": flip,
+            "relmse_against_reference": relmse(rgb, ref, mask=cloud),
+            "flip_against_reference": hdr_flip(image.rgba, reference, mask=cloud),
+            "meets_targets": abs(ratio - 1.0) <= MEAN_TOLERANCE and error <= RELMSE_TARGET and flip <= FLIP_TARGET}
+
+
+def _floats(text: str) -> list[float]:
+    return [float(v) for v in text.split(",")]
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("bench-out/sky_targets"))
+    parser.add_argument("--clouds", type=int, default=1, help="held-out clouds, each over every case")
+    parser.add_argument("--resolution", type=int, default=128)
+    parser.add_argument("--samples", type=int, default=256, help="RPNN samples per pixel")
+    parser.add_argument("--reference-samples", type=int, default=1024)
+    parser.add_argument("--noise-samples", type=int, default=64,
+                        help="samples of the independent path-traced image that measures the reference's noise")
+    parser.add_argument("--albedos", type=_floats, default=[1.0, 0.9])
+    parser.add_argument("--sizes", type=_floats, default=[30.0, 300.0], help="cloud sizes in mean free paths")
+    parser.add_argument("--model", type=Path, help="model file (default: the shipped one each scene needs)")
+    parser.add_argument("--skies", type=Path, default=SKIES, help="folder of the baked Sky Texture maps")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args(argv)
+    set_threads(args.threads)
+    args.out.mkdir(parents=True, exist_ok=True)
+    skies = Skies(args.skies, args.out)
+    rows = []
+    print(f"Sky Texture sun: toward {np.round(skies.sky_texture_sun, 4).tolist()} in the map, irradiance "
+          f"{np.round(skies.sky_texture_irradiance, 2).tolist()} W/m²", flush=True)
+    print(f"{'case':<44} {'model':<28} {'mean ratio':>10} {'relMSE':>8} {'FLIP':>6}  targets", flush=True)
+    for index in range(args.clouds):
+        for albedo in args.albedos:
+            for size_mfp in args.sizes:
+                for lighting in LIGHTINGS:
+                    row = measure_case(args, skies, index, albedo, size_mfp, lighting)
+                    rows.append(row)
+                    if "refused" in row:
+                        print(f"{row['case']:<44} refused: {row['refused'][:80]}", flush=True)
+                    else:
+                        print(f"{row['case']:<44} {row['model']:<28} {row['mean_ratio']:10.3f} {row['relmse']:8.4f} "
+                              f"{row['flip']:6.3f}  {'met' if row['meets_targets'] else 'missed'}", flush=True)
+    met = sum(bool(r.get("meets_targets")) for r in rows)
+    print(f"targets met in {met} of {len(rows)} cases", flush=True)
+    with atomic_path(args.out / "sky_targets.json") as tmp:
+        tmp.write_text(json.dumps({
+            "cases": rows, "cloud_alpha": CLOUD_ALPHA,
+            "sky_texture_sun": {"toward_in_map": skies.sky_texture_sun.tolist(),
+                                "irradiance": skies.sky_texture_irradiance.tolist()},
+            "targets": {"mean": MEAN_TOLERANCE, "relmse": RELMSE_TARGET, "flip": FLIP_TARGET}}, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
