@@ -301,6 +301,9 @@ def painted_sky(width: int = 64) -> np.ndarray:
     scale = width / 64
     pixels[int(8 * scale):int(11 * scale), int(20 * scale):int(27 * scale)] = (1.2, 1.2, 1.25)
     pixels[int(12 * scale):int(14 * scale), int(40 * scale):int(50 * scale)] = (0.9, 0.9, 0.95)
-    sun = (int(9 * scale), int(12 * scale))
-    pixels[sun] = np.array([60.0, 55.0, 45.0]) / scale**2  # the same power at any width
+    # The sun: n x n pixels whose radiance x solid angle is the 64-wide map's one pixel's
+    # (the same power at any width; a pixel's solid angle goes as 1 / width^2).
+    n = max(1, round(scale))
+    row, column = int(9 * scale), int(12 * scale)
+    pixels[row:row + n, column:column + n] = np.array([60.0, 55.0, 45.0]) * scale**2 / n**2
     return pixels

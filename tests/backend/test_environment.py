@@ -266,3 +266,20 @@ def test_the_cli_renders_a_map_and_never_overwrites_it(tmp_path, capsys):
     assert main(["render", str(scene), "-o", str(tmp_path / "out.exr"), "--samples", "2", "--progress", "none"]) == 0
     image = read_exr(tmp_path / "out.exr")
     assert np.isfinite(image).all() and image[..., :3].max() > 0.0
+
+
+def test_the_painted_sky_keeps_its_sun_power_at_any_width():
+    # Benchmarks bake it at several widths; its sun must light the cloud the same.
+    from rpnn.environment import painted_sky
+
+    def sun_irradiance(width):
+        pixels = painted_sky(width)
+        height = width // 2
+        solid_angle = (2 * np.pi / width) * (np.pi / height) * np.sin((np.arange(height) + 0.5) / height * np.pi)
+        bright = pixels[..., 0] > 10.0  # the sun; sky and painted clouds stay below 1.3
+        return float((pixels[..., 0] * solid_angle[:, None])[bright].sum())
+
+    expected = sun_irradiance(64)
+    assert expected > 0.3
+    for width in (128, 256, 512):
+        assert sun_irradiance(width) == pytest.approx(expected, rel=0.01)
