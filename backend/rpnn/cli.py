@@ -178,7 +178,14 @@ def _parser() -> argparse.ArgumentParser:
                               "(default: albedo 0.99 and g 0.857 throughout)")
     datagen.add_argument("--phase-g", type=float, nargs=2, metavar=("LOW", "HIGH"), default=(0.0, 0.95),
                          help="Henyey-Greenstein g range of conditioned data (default 0 0.95)")
-    datagen.add_argument("--threads", type=_positive_int, help="CPU threads (default: all cores)")
+    datagen.add_argument("--threads", type=_positive_int,
+                         help="CPU threads of the one process (default: all cores); with --jobs above 1 each "
+                              "worker uses one thread and this is ignored")
+    datagen.add_argument("--jobs", type=_positive_int, metavar="N",
+                         help="N worker processes, each making whole shards on one thread (default 1: this "
+                              "process alone, its --threads sharing each shard); the same shards as with 1, "
+                              "faster on several cores (1.6x on 2 cores: docs/rpnn.md, \"Thread scaling\"); "
+                              "not with --ray")
     datagen.add_argument("--ray", metavar="ADDRESS",
                          help="run the shards as tasks on the Ray cluster at ADDRESS (host:port, or auto: the "
                               "one started on this machine); the same shards as without; needs the [cluster] "

@@ -181,6 +181,9 @@ def compare_command(args: argparse.Namespace) -> None:
 def datagen_command(args: argparse.Namespace) -> None:
     from .neural.datagen import MIN_ABSORPTION, DatagenConfig, generate
 
+    if args.jobs is not None and args.ray is not None:
+        raise RpnnError(f"--jobs {args.jobs} and --ray {args.ray} together: Ray runs one shard per cluster CPU "
+                        "itself", "drop --jobs to use the Ray cluster, or --ray to use local worker processes")
     set_threads(args.threads)
     low, high = args.cloud_size_mfp
     if low > high:
@@ -197,7 +200,7 @@ def datagen_command(args: argparse.Namespace) -> None:
     try:
         with progress_reporter("bar", f"datagen {args.split}", args.shards, "shard") as progress:
             if args.ray is None:
-                written = generate(args.out, args.split, args.shards, config, progress)
+                written = generate(args.out, args.split, args.shards, config, progress, jobs=args.jobs or 1)
             else:
                 from .cluster.ray_datagen import generate_on_ray
 

@@ -3,8 +3,10 @@
 import dataclasses
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +16,7 @@ from safetensors.torch import load_file
 
 from rpnn.neural import datagen
 from rpnn.cli import main
+from rpnn.errors import RpnnError
 from rpnn.neural.datagen import DatagenConfig, generate, generate_shard, load_shards, shard_path
 from rpnn.neural.model_io import load_model
 from rpnn.neural.train import learning_rate
@@ -190,3 +193,102 @@ def test_the_documented_training_command_builds_installable_models(tmp_path):
     run = subprocess.run(["bash", str(repo / "samples/train_models.sh")], env=env, capture_output=True, text=True)
     assert run.returncode != 0 and "other settings" in run.stderr
     assert (tmp_path / "models" / "rpnn-k2-w8.safetensors").read_bytes() == installed
+
+
+def test_worker_processes_write_the_same_shards_and_resume(tmp_path):
+    """--jobs: shards made in spawned one-thread workers equal the one-process ones byte
+    for byte, and a rerun writes only the missing shards, leaving the others' files."""
+    assert generate(tmp_path / "one", "train", 5, TINY) == 5
+    assert generate(tmp_path / "jobs", "train", 2, TINY, jobs=2) == 2
+    kept = shard_path(tmp_path / "jobs", 0).stat()
+    reported = []
+    assert generate(tmp_path / "jobs", "train", 5, TINY, lambda done, total: reported.append((done, total)),
+                    jobs=2) == 3
+    assert reported == [(2, 5), (3, 5), (4, 5), (5, 5)]
+    after = shard_path(tmp_path / "jobs", 0).stat()
+    assert (after.st_ino, after.st_mtime_ns) == (kept.st_ino, kept.st_mtime_ns)
+    for index in range(5):
+        assert shard_path(tmp_path / "jobs", index).read_bytes() == shard_path(tmp_path / "one", index).read_bytes()
+    assert sorted(p.name for p in (tmp_path / "jobs").iterdir()) == ["datagen.json"] + [
+        shard_path(tmp_path, i).name for i in range(5)]
+    assert generate(tmp_path / "jobs", "train", 5, TINY, jobs=2) == 0  # nothing missing: no workers started
+
+
+def test_a_failing_worker_names_its_shard(tmp_path):
+    """An exception inside a worker's generate_shard ends the run with an error naming the
+    shard (here a generator that does not exist, refused only when a shard draws its cloud)."""
+    with pytest.raises(RpnnError, match=r"train shard [0-2]: ValueError: unknown cloud generator nowhere") as error:
+        generate(tmp_path, "train", 3, dataclasses.replace(TINY, generators=("nowhere",)), jobs=2)
+    assert "--jobs 1" in str(error.value)
+    assert not list(tmp_path.glob("shard_*")) and not list(tmp_path.glob(".*"))
+
+
+def test_cli_jobs_needs_a_count_and_no_ray(tmp_path, capsys):
+    assert main(["datagen", str(tmp_path), "--jobs", "2", "--ray", "auto"]) == 2
+    assert "--jobs 2 and --ray auto together" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["datagen", str(tmp_path), "--jobs", "0"])
+    assert "--jobs: must be from 1" in capsys.readouterr().err
+    assert not tmp_path.joinpath("datagen.json").exists()
+
+
+def _spawned_workers(pid: int) -> list[int]:
+    """The multiprocessing workers among a process's children (not its resource tracker)."""
+    children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    return [int(c) for c in children if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+
+
+def _start_jobs_datagen(folder: Path) -> subprocess.Popen:
+    """`rpnn datagen --jobs 2` on many small shards, once its first shard is written."""
+    proc = subprocess.Popen([str(Path(sys.executable).with_name("rpnn")), "datagen", str(folder), "--shards", "200",
+                             "--points-per-shard", "48", "--resolution", "24", "--jobs", "2"],
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300  # kernels compile on the first run after an edit
+    while not list(folder.glob("shard_*")):
+        assert proc.poll() is None and time.monotonic() < deadline, "no shard was written"
+        time.sleep(0.05)
+    return proc
+
+
+def _workers_ended(workers: list[int]) -> bool:
+    deadline = time.monotonic() + 5
+    while any(Path(f"/proc/{w}").exists() for w in workers):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+@pytest.mark.faults
+def test_sigterm_stops_the_workers_and_exits_130(tmp_path):
+    proc = _start_jobs_datagen(tmp_path)
+    try:
+        workers = _spawned_workers(proc.pid)
+        assert len(workers) == 2
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=30)
+        seconds = time.monotonic() - sent
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 130 and "rpnn: cancelled" in stderr, stderr
+    assert seconds < 2.0, f"datagen took {seconds:.1f} s to end after SIGTERM"
+    assert _workers_ended(workers), "a worker outlived the cancel"
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".") or p.suffix == ".tmp"]
+    for path in tmp_path.glob("shard_*"):  # every shard that is there is whole
+        assert load_file(str(path))["target"].shape == (48,)
+
+
+@pytest.mark.faults
+def test_a_killed_worker_ends_the_run_with_an_error(tmp_path):
+    proc = _start_jobs_datagen(tmp_path)
+    try:
+        os.kill(_spawned_workers(proc.pid)[0], signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 2, stderr
+    assert "a datagen worker process died (killed, or out of memory) while train shards" in stderr
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]

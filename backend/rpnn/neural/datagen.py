@@ -24,8 +24,13 @@ validation use disjoint cloud seeds.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
+import multiprocessing
+import signal
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
@@ -37,6 +42,7 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save
 
 from ..atomic import atomic_path
+from ..errors import RpnnError
 from .descriptor import DescriptorConfig, compute_descriptor
 from ..lights import Sun, pack_suns
 from ..phase import henyey_greenstein
@@ -235,12 +241,16 @@ def write_config(folder: Path, config: DatagenConfig) -> None:
 
 
 def generate(folder: Path, split: str, shards: int, config: DatagenConfig,
-             progress: Callable[[int, int], None] | None = None) -> int:
+             progress: Callable[[int, int], None] | None = None, jobs: int = 1) -> int:
     """Make shards 0..shards-1 of `split` in `folder`, skipping those already there;
-    returns how many were written."""
+    returns how many were written. `jobs` > 1: that many worker processes make whole
+    shards on one thread each (one process's threads share only a shard's parallel
+    loops; docs/rpnn.md, "Thread scaling"); the same files, bit for bit."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     write_config(folder, config)
+    if jobs > 1:
+        return _generate_in_processes(folder, split, shards, config, progress, jobs)
     written = 0
     for index in range(shards):
         path = shard_path(folder, index)
@@ -250,6 +260,80 @@ def generate(folder: Path, split: str, shards: int, config: DatagenConfig,
         if progress is not None:
             progress(index + 1, shards)
     return written
+
+
+IN_FLIGHT_PER_JOB = 2  # submitted shards per worker: none waits idle, the driver holds few shards' bytes
+JOBS_FIX = "rerun with --jobs 1 for the full traceback; rerunning resumes (finished shards are kept)"
+
+
+def _generate_in_processes(folder: Path, split: str, shards: int, config: DatagenConfig,
+                           progress: Callable[[int, int], None] | None, jobs: int) -> int:
+    """generate's missing shards in `jobs` spawned processes running Ray's task body
+    (rpnn.cluster.ray_datagen.shard_task, one thread); this process writes each shard
+    atomically as it arrives. A cancel or a failed shard ends the workers at once."""
+    from ..cluster.ray_datagen import shard_task, sources_digest
+
+    todo = missing_shards(folder, shards)
+    done = shards - len(todo)
+    if progress is not None:
+        progress(done, shards)
+    if not todo:
+        return 0
+    digest = sources_digest()
+    queue = iter(todo)
+    # spawn, not fork: a forked child inherits numba's and torch's thread pools half set up.
+    pool = ProcessPoolExecutor(min(jobs, len(todo)), mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_leave_interrupts_to_the_driver)
+    pending: dict[Future, int] = {}
+
+    def submit(index: int) -> None:
+        pending[pool.submit(shard_task, config, split, index, digest, 1)] = index
+
+    try:
+        for index in itertools.islice(queue, IN_FLIGHT_PER_JOB * jobs):
+            submit(index)
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in sorted(finished, key=pending.__getitem__):
+                index = pending[future]
+                data = _shard_bytes(future, split, index, sorted(pending.values()))
+                del pending[future]
+                write_shard(shard_path(folder, index), data)
+                done += 1
+                if progress is not None:
+                    progress(done, shards)
+                index = next(queue, None)
+                if index is not None:
+                    submit(index)
+    finally:
+        if pending:  # a cancel or a failed shard: shutdown alone would wait for the running shards
+            for process in list(pool._processes.values()):  # what Python 3.14's terminate_workers() does
+                process.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+    return len(todo)
+
+
+def _leave_interrupts_to_the_driver() -> None:
+    """A worker ignores Ctrl-C (the terminal sends it to the whole process group): the
+    driver ends the workers itself and reports the cancel once."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _shard_bytes(future: Future, split: str, index: int, in_flight: list[int]) -> bytes:
+    """A worker's shard, or an RpnnError naming the shard that failed."""
+    try:
+        return future.result()
+    except BrokenProcessPool:
+        raise RpnnError(f"a datagen worker process died (killed, or out of memory) while {split} shards "
+                        f"{', '.join(map(str, in_flight))} were being made",
+                        f"check the memory; {JOBS_FIX}") from None
+    except RpnnError:
+        raise
+    except Exception as exc:
+        message = str(exc)
+        if not message.startswith(f"{split} shard {index}:"):
+            message = f"{split} shard {index}: {type(exc).__name__}: {message}"
+        raise RpnnError(message, JOBS_FIX) from exc
 
 
 def encode_shard(tensors: dict[str, torch.Tensor], split: str) -> bytes:
