@@ -17,6 +17,7 @@
 #   TRAIN_PATHS / VALIDATION_PATHS           path-traced samples per L_i target
 #   DATAGEN_ARGS, TRAIN_ARGS                 extra options (the tests make tiny models)
 #   LADDER      "levels:width:epochs ..."    JOBS      trainings at once
+#   DATAGEN_JOBS  datagen worker processes (default: nproc; rpnn datagen --jobs)
 set -euo pipefail
 
 PRESET=${PRESET:-general}
@@ -44,10 +45,11 @@ JOBS=${JOBS:-2}
 
 # shellcheck disable=SC2086  # the *_ARGS variables are option lists
 "$RPNN" datagen "$WORK/data/train" --split train --shards "$SHARDS" --points-per-shard "$POINTS" \
-    --paths-per-point "$TRAIN_PATHS" $DATAGEN_ARGS
+    --paths-per-point "$TRAIN_PATHS" --jobs "${DATAGEN_JOBS:-$(nproc)}" $DATAGEN_ARGS
 # shellcheck disable=SC2086
 "$RPNN" datagen "$WORK/data/validation" --split validation --shards "$VALIDATION_SHARDS" \
-    --points-per-shard "$VALIDATION_POINTS" --paths-per-point "$VALIDATION_PATHS" $DATAGEN_ARGS
+    --points-per-shard "$VALIDATION_POINTS" --paths-per-point "$VALIDATION_PATHS" --jobs "${DATAGEN_JOBS:-$(nproc)}" \
+    $DATAGEN_ARGS
 
 mkdir -p "$INSTALL"
 cp "$WORK/data/train/datagen.json" "$INSTALL/$DATAGEN_JSON"
