@@ -183,9 +183,9 @@ def _parser() -> argparse.ArgumentParser:
                               "worker uses one thread and this is ignored")
     datagen.add_argument("--jobs", type=_positive_int, metavar="N",
                          help="N worker processes, each making whole shards on one thread (default 1: this "
-                              "process alone, its --threads sharing each shard); the same shards as with 1, "
-                              "faster on several cores (1.6x on 2 cores: docs/rpnn.md, \"Thread scaling\"); "
-                              "not with --ray")
+                              "process alone, its --threads sharing each shard); the same shards as with 1. After a "
+                              "start-up of seconds (each worker loads torch and the kernels) 1.3-2x as fast on 2 "
+                              "cores (docs/rpnn.md, \"Thread scaling\"); not with --ray")
     datagen.add_argument("--ray", metavar="ADDRESS",
                          help="run the shards as tasks on the Ray cluster at ADDRESS (host:port, or auto: the "
                               "one started on this machine); the same shards as without; needs the [cluster] "

@@ -242,7 +242,7 @@ def _start_jobs_datagen(folder: Path) -> subprocess.Popen:
     """`rpnn datagen --jobs 2` on many small shards, once its first shard is written."""
     proc = subprocess.Popen([str(Path(sys.executable).with_name("rpnn")), "datagen", str(folder), "--shards", "200",
                              "--points-per-shard", "48", "--resolution", "24", "--jobs", "2"],
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)  # a group of its own
     deadline = time.monotonic() + 300  # kernels compile on the first run after an edit
     while not list(folder.glob("shard_*")):
         assert proc.poll() is None and time.monotonic() < deadline, "no shard was written"
@@ -260,20 +260,25 @@ def _workers_ended(workers: list[int]) -> bool:
 
 
 @pytest.mark.faults
-def test_sigterm_stops_the_workers_and_exits_130(tmp_path):
+@pytest.mark.parametrize("ctrl_c", [False, True], ids=["sigterm", "ctrl-c"])
+def test_a_cancel_stops_the_workers_and_exits_130(tmp_path, ctrl_c):
+    """SIGTERM to the driver, or Ctrl-C (SIGINT to the terminal's whole process group)."""
     proc = _start_jobs_datagen(tmp_path)
     try:
         workers = _spawned_workers(proc.pid)
         assert len(workers) == 2
         sent = time.monotonic()
-        proc.send_signal(signal.SIGTERM)
+        if ctrl_c:
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
         _, stderr = proc.communicate(timeout=30)
         seconds = time.monotonic() - sent
     finally:
         proc.kill()
         proc.wait()
     assert proc.returncode == 130 and "rpnn: cancelled" in stderr, stderr
-    assert seconds < 2.0, f"datagen took {seconds:.1f} s to end after SIGTERM"
+    assert seconds < 2.0, f"datagen took {seconds:.1f} s to end after the signal"
     assert _workers_ended(workers), "a worker outlived the cancel"
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".") or p.suffix == ".tmp"]
     for path in tmp_path.glob("shard_*"):  # every shard that is there is whole
