@@ -325,7 +325,7 @@ def _shard_bytes(future: Future, split: str, index: int, in_flight: list[int]) -
         return future.result()
     except BrokenProcessPool:
         raise RpnnError(f"a datagen worker process died (killed, or out of memory) while {split} shards "
-                        f"{', '.join(map(str, in_flight))} were being made",
+                        f"{', '.join(map(str, in_flight))} were in flight",
                         f"check the memory; {JOBS_FIX}") from None
     except RpnnError:
         raise
