@@ -74,3 +74,25 @@ def test_the_bench_runs_six_lightings_and_the_sky_lights_the_references(tmp_path
     # A white cloud under a uniform sky alone is as bright as the sky (nothing is absorbed).
     white = next(r for r in rows if r["albedo"] == 1.0 and r["lighting"] == "uniform_sky")
     np.testing.assert_allclose(white["reference_cloud_mean"], [0.3, 0.4, 0.6], rtol=1e-3)
+
+
+@pytest.mark.bench
+def test_the_generalization_bench_runs_every_case_and_keeps_its_references(tmp_path):
+    from rpnn.bench import generalization
+
+    common = ["--out", str(tmp_path), "--clouds", "1", "--resolution", "12", "--samples", "2",
+              "--reference-samples", "4", "--noise-samples", "2", "--threads", "1"]
+    generalization.main([*common, "--references-only"])
+    rows = json.loads((tmp_path / "generalization.json").read_text())["cases"]
+    assert len(rows) == len(generalization.CASES) and all(r["skipped"] == "references only" for r in rows)
+    kept = sorted(p.name for p in tmp_path.glob("*_reference_*.exr"))
+    assert len(kept) == 2 * len(generalization.CASES)  # delta-tracked frame and forced halo per case
+    generalization.main(common)
+    rows = json.loads((tmp_path / "generalization.json").read_text())["cases"]
+    assert sorted(p.name for p in tmp_path.glob("*_reference_*.exr")) == kept  # reused, not remade
+    assert [(r["albedo"], r["phase"], r["size_mfp"]) for r in rows] == generalization.CASES
+    for row in rows:
+        if "refused" in row:
+            assert row["refused"].strip()
+        else:
+            assert all(math.isfinite(row[m]) for m in ("mean_ratio", "relmse", "flip")), row["case"]

@@ -32,8 +32,8 @@ from ..neural.plan import explicit_bounces_for
 from ..neural.renderer import render_rpnn
 from ..process import set_threads
 from ..render import render_path_traced
-from ..scene.build import build_render_scene
-from ..scene.format import parse_scene
+from ..scene.build import RenderScene, build_render_scene
+from ..scene.format import SceneFile, parse_scene
 from ..volume.generators import HELD_OUT
 from .common import reference_noise
 from .rpnn import converged_reference, flip_noise_free, validation_scene
@@ -49,6 +49,7 @@ CASES = [(1.0, {"type": HG, "g": 0.857}, 300.0), (0.95, {"type": HG, "g": 0.857}
          (1.0, {"type": HG, "g": 0.857}, 1000.0), (1.0, {"type": "mie", "diameter_um": 20.0}, 300.0)]
 MAX_BOUNCES = 16384  # cut-off bias about 1% at 2000 mfp, less below (docs/rpnn.md, "Density")
 MEAN_TOLERANCE, RELMSE_TARGET, FLIP_TARGET = 0.03, 0.01, 0.05
+TARGETS = {"mean": MEAN_TOLERANCE, "relmse": RELMSE_TARGET, "flip": FLIP_TARGET}
 NOISE_SEED = 20_000  # the independent path-traced image that measures the reference's noise
 
 
@@ -84,35 +85,64 @@ def measure_case(args: argparse.Namespace, index: int, albedo: float, phase: dic
     noise = reference_noise([{"relmse": relmse(independent, reference), "spp": args.noise_samples}],
                             args.reference_samples)
     row.update(reference_seconds=seconds, reference_relmse_noise=noise)
+    return {**row, **rpnn_row(args, scene_file, scene, name, reference, independent, noise)}
+
+
+def rpnn_row(args: argparse.Namespace, scene_file: SceneFile, scene: RenderScene, name: str, reference: np.ndarray,
+             independent: np.ndarray, noise: float, mask: np.ndarray | None = None) -> dict:
+    """The RPNN's render of a case at args.samples with the renderer's defaults, scored
+    against the reference over `mask`'s pixels (all without one): mean ratio, relMSE and
+    FLIP without the reference's noise (`noise`: its relMSE; `independent`: a path-traced
+    image of args.noise_samples), and whether the targets hold. A refusal is a row naming
+    it; with args.references_only nothing is rendered."""
+    if args.references_only:
+        return {"skipped": "references only"}
     try:
         model, path, warnings = load_for_scene(args.model, scene_file, scene)
     except RpnnError as exc:
-        return {**row, "refused": str(exc).strip().splitlines()[0]}
+        return {"refused": str(exc).strip().splitlines()[0]}
     bounces = explicit_bounces_for(args.samples)
     image = render_rpnn(scene, model, args.samples, 1, explicit_bounces=bounces)
     write_png(args.out / f"{name}_rpnn.png", to_srgb8(image.rgba[..., :3]))
+    pixels = np.ones(reference.shape[:2], dtype=bool) if mask is None else mask
     rgb, ref = image.rgba[..., :3].astype(np.float64), reference[..., :3].astype(np.float64)
-    ratio = float(rgb.mean() / ref.mean())
-    error = max(relmse(rgb, ref) - noise, 0.0)
-    flip = flip_noise_free(image.rgba, reference, args.reference_samples, independent, args.noise_samples)
-    return {**row, "model": path.name, "warnings": warnings, "samples": args.samples, "explicit_bounces": bounces,
+    ratio = float(rgb[pixels].mean() / ref[pixels].mean())
+    error = max(relmse(rgb, ref, mask=mask) - noise, 0.0)
+    flip = flip_noise_free(image.rgba, reference, args.reference_samples, independent, args.noise_samples, mask=mask)
+    return {"model": path.name, "warnings": warnings, "samples": args.samples, "explicit_bounces": bounces,
             "seconds": image.seconds, "mean_ratio": ratio, "relmse": error, "flip": flip,
-            "relmse_against_reference": relmse(rgb, ref),
-            "flip_against_reference": hdr_flip(image.rgba, reference),
+            "relmse_against_reference": relmse(rgb, ref, mask=mask),
+            "flip_against_reference": hdr_flip(image.rgba, reference, mask=mask),
             "meets_targets": abs(ratio - 1.0) <= MEAN_TOLERANCE and error <= RELMSE_TARGET and flip <= FLIP_TARGET}
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("bench-out/generalization"))
-    parser.add_argument("--clouds", type=int, default=2, help="held-out clouds, each over every case")
+def print_row(row: dict, width: int) -> None:
+    if "refused" in row or "skipped" in row:
+        print(f"{row['case']:<{width}} {'refused: ' + row['refused'][:80] if 'refused' in row else row['skipped']}",
+              flush=True)
+    else:
+        print(f"{row['case']:<{width}} {row['model']:<28} {row['mean_ratio']:10.3f} {row['relmse']:8.4f} "
+              f"{row['flip']:6.3f}  {'met' if row['meets_targets'] else 'missed'}", flush=True)
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options both target benches take."""
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--samples", type=int, default=256, help="RPNN samples per pixel")
     parser.add_argument("--reference-samples", type=int, default=1024)
     parser.add_argument("--noise-samples", type=int, default=64,
                         help="samples of the independent path-traced image that measures the reference's noise")
     parser.add_argument("--model", type=Path, help="model file (default: the shipped one each scene needs)")
+    parser.add_argument("--references-only", action="store_true",
+                        help="make (or keep) the references and stop: a long run in two parts")
     parser.add_argument("--threads", type=int, default=2)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("bench-out/generalization"))
+    parser.add_argument("--clouds", type=int, default=2, help="held-out clouds, each over every case")
+    add_common_arguments(parser)
     args = parser.parse_args(argv)
     set_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -122,16 +152,11 @@ def main(argv: list[str] | None = None) -> None:
         for albedo, phase, size_mfp in CASES:
             row = measure_case(args, index, albedo, phase, size_mfp)
             rows.append(row)
-            if "refused" in row:
-                print(f"{row['case']:<36} refused: {row['refused'][:80]}", flush=True)
-            else:
-                print(f"{row['case']:<36} {row['model']:<28} {row['mean_ratio']:10.3f} {row['relmse']:8.4f} "
-                      f"{row['flip']:6.3f}  {'met' if row['meets_targets'] else 'missed'}", flush=True)
+            print_row(row, 36)
     met = sum(bool(r.get("meets_targets")) for r in rows)
     print(f"targets met in {met} of {len(rows)} cases", flush=True)
     with atomic_path(args.out / "generalization.json") as tmp:
-        tmp.write_text(json.dumps({"cases": rows, "targets": {"mean": MEAN_TOLERANCE, "relmse": RELMSE_TARGET,
-                                                              "flip": FLIP_TARGET}}, indent=1) + "\n")
+        tmp.write_text(json.dumps({"cases": rows, "targets": TARGETS}, indent=1) + "\n")
 
 
 if __name__ == "__main__":

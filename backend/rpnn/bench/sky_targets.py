@@ -31,27 +31,23 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path
-from ..compare import hdr_flip, relmse
+from ..compare import relmse
 from ..environment import LUMINANCE, painted_sky
 from ..errors import RpnnError
-from ..image_io import read_exr, to_srgb8, write_exr, write_png
-from ..neural.catalogue import load_for_scene
-from ..neural.plan import explicit_bounces_for
-from ..neural.renderer import render_rpnn
+from ..image_io import read_exr, write_exr
 from ..process import set_threads
 from ..render import render_path_traced
 from ..scene.build import build_render_scene
 from ..scene.format import parse_scene
 from .common import reference_noise
-from .generalization import FLIP_TARGET, HG, MAX_BOUNCES, MEAN_TOLERANCE, NOISE_SEED, RELMSE_TARGET, case_scene
-from .rpnn import converged_reference, flip_noise_free
+from .generalization import (HG, MAX_BOUNCES, NOISE_SEED, TARGETS, add_common_arguments, case_scene,
+                             print_row, rpnn_row)
+from .rpnn import converged_reference
 
 SKIES = Path(__file__).resolve().parents[3] / "samples" / "skies"
 SKY_TEXTURE_DISC, SKY_TEXTURE_NO_DISC = "sky_texture_disc.exr", "sky_texture_no_disc.exr"
 PAINTED = "painted_sky.exr"
-# At 64 pixels wide painted_sky's sun carries 0.46 W/m²; at wider maps it carries less
-# (its radiance falls as 1 / scale² while its one pixel shrinks too).
-PAINTED_WIDTH = 64
+PAINTED_WIDTH = 64  # painted_sky's sun carries 0.46 W/m² at every width
 UNIFORM_SKY = [0.3, 0.4, 0.6]
 LAMP_IRRADIANCE = [3.0, 3.0, 3.0]  # the validation clouds' sun, and the lamp beside the painted HDRI
 PHASE = {"type": HG, "g": 0.857}
@@ -163,23 +159,7 @@ def measure_case(args: argparse.Namespace, skies: Skies, index: int, albedo: flo
     noise = reference_noise([{"relmse": relmse(independent, reference, mask=cloud), "spp": args.noise_samples}],
                             args.reference_samples)
     row["reference_relmse_noise"] = noise
-    try:
-        model, path, warnings = load_for_scene(args.model, scene_file, scene)
-    except RpnnError as exc:
-        return {**row, "refused": str(exc).strip().splitlines()[0]}
-    bounces = explicit_bounces_for(args.samples)
-    image = render_rpnn(scene, model, args.samples, 1, explicit_bounces=bounces)
-    write_png(args.out / f"{name}_rpnn.png", to_srgb8(image.rgba[..., :3]))
-    rgb, ref = image.rgba[..., :3].astype(np.float64), reference[..., :3].astype(np.float64)
-    ratio = float(rgb[cloud].mean() / ref[cloud].mean())
-    error = max(relmse(rgb, ref, mask=cloud) - noise, 0.0)
-    flip = flip_noise_free(image.rgba, reference, args.reference_samples, independent, args.noise_samples,
-                           mask=cloud)
-    return {**row, "model": path.name, "warnings": warnings, "samples": args.samples, "explicit_bounces": bounces,
-            "seconds": image.seconds, "mean_ratio": ratio, "relmse": error, "flip": flip,
-            "relmse_against_reference": relmse(rgb, ref, mask=cloud),
-            "flip_against_reference": hdr_flip(image.rgba, reference, mask=cloud),
-            "meets_targets": abs(ratio - 1.0) <= MEAN_TOLERANCE and error <= RELMSE_TARGET and flip <= FLIP_TARGET}
+    return {**row, **rpnn_row(args, scene_file, scene, name, reference, independent, noise, mask=cloud)}
 
 
 def _floats(text: str) -> list[float]:
@@ -190,16 +170,10 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("bench-out/sky_targets"))
     parser.add_argument("--clouds", type=int, default=1, help="held-out clouds, each over every case")
-    parser.add_argument("--resolution", type=int, default=128)
-    parser.add_argument("--samples", type=int, default=256, help="RPNN samples per pixel")
-    parser.add_argument("--reference-samples", type=int, default=1024)
-    parser.add_argument("--noise-samples", type=int, default=64,
-                        help="samples of the independent path-traced image that measures the reference's noise")
+    add_common_arguments(parser)
     parser.add_argument("--albedos", type=_floats, default=[1.0, 0.9])
     parser.add_argument("--sizes", type=_floats, default=[30.0, 300.0], help="cloud sizes in mean free paths")
-    parser.add_argument("--model", type=Path, help="model file (default: the shipped one each scene needs)")
     parser.add_argument("--skies", type=Path, default=SKIES, help="folder of the baked Sky Texture maps")
-    parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     set_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -214,11 +188,7 @@ def main(argv: list[str] | None = None) -> None:
                 for lighting in LIGHTINGS:
                     row = measure_case(args, skies, index, albedo, size_mfp, lighting)
                     rows.append(row)
-                    if "refused" in row:
-                        print(f"{row['case']:<44} refused: {row['refused'][:80]}", flush=True)
-                    else:
-                        print(f"{row['case']:<44} {row['model']:<28} {row['mean_ratio']:10.3f} {row['relmse']:8.4f} "
-                              f"{row['flip']:6.3f}  {'met' if row['meets_targets'] else 'missed'}", flush=True)
+                    print_row(row, 44)
     met = sum(bool(r.get("meets_targets")) for r in rows)
     print(f"targets met in {met} of {len(rows)} cases", flush=True)
     with atomic_path(args.out / "sky_targets.json") as tmp:
@@ -226,7 +196,7 @@ def main(argv: list[str] | None = None) -> None:
             "cases": rows, "cloud_alpha": CLOUD_ALPHA,
             "sky_texture_sun": {"toward_in_map": skies.sky_texture_sun.tolist(),
                                 "irradiance": skies.sky_texture_irradiance.tolist()},
-            "targets": {"mean": MEAN_TOLERANCE, "relmse": RELMSE_TARGET, "flip": FLIP_TARGET}}, indent=1) + "\n")
+            "targets": TARGETS}, indent=1) + "\n")
 
 
 if __name__ == "__main__":

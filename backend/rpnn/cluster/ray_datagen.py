@@ -38,7 +38,7 @@ def sources_digest() -> str:
 
 
 def shard_task(config: Any, split: str, index: int, digest: str, threads: int) -> bytes:
-    """The body of one Ray task: the shard file's bytes, computed as the local run does."""
+    """The body of one Ray task or `--jobs` worker: the shard file's bytes, as the one-process run makes them."""
     use_kernel_cache_of_these_sources()  # before the kernels' module is imported in this worker
     if sources_digest() != digest:
         raise RpnnError(f"a Ray worker runs other rpnn sources ({sources_digest()}) than the driver ({digest})",

@@ -1,0 +1,50 @@
+"""The shipped general model (albedo and g as inputs): chosen for white clouds, brighter
+at higher albedo, and a dense white validation cloud within 5% of path tracing."""
+
+import pytest
+import torch
+
+from rpnn.bench.generalization import case_scene
+from rpnn.neural.catalogue import MODELS, load_for_scene, select_model
+from rpnn.neural.datagen import DatagenConfig, generate_shard
+from rpnn.neural.descriptor import Descriptor
+from rpnn.neural.model_io import load_model
+from rpnn.neural.renderer import render_rpnn
+from rpnn.render import render_path_traced
+from rpnn.scene.build import build_render_scene
+from rpnn.scene.format import parse_scene
+
+GENERAL = MODELS / "rpnn-general-k10-w64.safetensors"
+
+
+def test_white_and_anisotropic_clouds_get_the_general_model():
+    assert select_model(300.0, albedo=[1.0] * 3, g=0.857) == GENERAL
+    assert select_model(50.0, albedo=[0.9] * 3, g=0.0) == GENERAL
+    assert select_model(50.0, albedo=[0.99] * 3, g=0.857) != GENERAL  # the albedo-0.99 models were trained there
+
+
+def test_the_general_model_is_brighter_at_higher_albedo():
+    """On descriptors of held-out training-style clouds, mean L_i rises from albedo 0.85
+    to 0.95 to 1, at g 0 and 0.857 alike."""
+    model = load_model(GENERAL)
+    config = DatagenConfig(points_per_shard=64, paths_per_point=1, resolution=32, levels=10, min_albedo=0.8,
+                           cloud_size_mfp=(30.0, 300.0), max_bounces=1)
+    shard = generate_shard(config, "validation", 3)
+    descriptor = Descriptor(shard["densities"].float(), shard["gamma"])
+    with torch.no_grad():
+        for g in (0.0, 0.857):
+            means = [float(model.network.predict(descriptor, torch.tensor(a), torch.tensor(g)).mean())
+                     for a in (0.85, 0.95, 1.0)]
+            assert means[0] < means[1] < means[2], (g, means)
+
+
+def test_a_dense_white_held_out_cloud_is_within_five_percent_of_path_tracing(tmp_path):
+    """Albedo 1.0, 300 mean free paths, a cloud of the generator no model trains on."""
+    data = case_scene(0, tmp_path, 24, 1.0, {"type": "henyey_greenstein", "g": 0.857}, 300.0)
+    scene_file = parse_scene(data)
+    scene = build_render_scene(scene_file)
+    model, path, _ = load_for_scene(None, scene_file, scene)
+    assert path == GENERAL
+    predicted = render_rpnn(scene, model, 32, 1).rgba[..., :3].mean()
+    traced = render_path_traced(scene, 256, 2, 16384).rgba[..., :3].mean()
+    assert predicted == pytest.approx(traced, rel=0.05)
