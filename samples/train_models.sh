@@ -2,8 +2,8 @@
 # Regenerate training data and retrain shipped RPNN models (`make models`). Two presets:
 #   PRESET=general (default)  the conditioned model rpnn-general-k10-w64 (albedo 0.8-1 and
 #                             g 0-0.95 as inputs, clouds of 5-2000 mean free paths);
-#                             about 2.6 hours on an idle 2-core CPU (estimated from measured
-#                             costs: backend/rpnn/neural/models/README.md)
+#                             about 1.2 hours on this 2-core CPU (measured 2026-12-22:
+#                             backend/rpnn/neural/models/README.md)
 #   PRESET=legacy             the five albedo-0.99, g-0.857 models (about an hour)
 # Resumable: data shards and training checkpoints already in WORK are kept, so after an
 # interruption run it again. Finished models replace those in INSTALL. `rpnn train` uses
@@ -23,7 +23,7 @@ set -euo pipefail
 PRESET=${PRESET:-general}
 case "$PRESET" in
     general)
-        WORK=${WORK:-out/models-general}; SHARDS=${SHARDS:-7200}; TRAIN_PATHS=${TRAIN_PATHS:-256}
+        WORK=${WORK:-out/models-general}; SHARDS=${SHARDS:-4000}; TRAIN_PATHS=${TRAIN_PATHS:-256}
         VALIDATION_POINTS=${VALIDATION_POINTS:-128}; VALIDATION_PATHS=${VALIDATION_PATHS:-256}
         LADDER=${LADDER:-"10:64:30"}; PREFIX=rpnn-general-; DATAGEN_JSON=datagen-general.json
         # What the data covers: albedo, g and cloud sizes are drawn per shard.

@@ -46,6 +46,10 @@ MODEL_RELMSE_FLOOR = {
     "rpnn-k7-w64": (0.0008, 0.0005), "rpnn-k7-w128": (0.0011, 0.0008)}
 FLOOR_COVERAGE = 0.5
 MODEL_BRIGHTNESS_BIAS = 0.02
+# Models whose measured brightness error is larger: the worst case of
+# `python -m rpnn.bench.generalization` (docs/benchmarks.md, "Generalization", 2026-12-22:
+# 16% too dark on a held-out 1000-mfp white cloud at g 0.857).
+MEASURED_BRIGHTNESS_BIAS = {"rpnn-general-k10-w64": 0.16}
 # Measured darkening outside the training: 13% (cumulus) to 26% (dense stratus) at albedo
 # 1.0 for models trained at 0.99 (taken as linear in the albedo's distance: the worst per
 # 0.01); 2% more under a sky, whose multiple scattering the network predicts through its
@@ -263,7 +267,8 @@ def known_error(model_path: Path, explicit_bounces: int, scene_file: SceneFile, 
     albedo = np.asarray(scene_file.volumes[0].albedo, dtype=np.float64)
     lo, hi = float(trained.min()), float(trained.max())
     distance = float(np.max(np.maximum(lo - albedo, 0.0) + np.maximum(albedo - hi, 0.0)))
-    bias = MODEL_BRIGHTNESS_BIAS + ALBEDO_BIAS_PER_HUNDREDTH * distance / 0.01
+    bias = MEASURED_BRIGHTNESS_BIAS.get(model_path.stem, MODEL_BRIGHTNESS_BIAS) + \
+        ALBEDO_BIAS_PER_HUNDREDTH * distance / 0.01
     if _has_sky(scene_file):
         bias += SKY_BIAS
     return bias, floor + bias * bias

@@ -69,7 +69,8 @@ def test_a_dense_cloud_in_the_models_domain_gets_the_rpnn(tmp_path):
 
 
 @pytest.mark.parametrize("volume, problem", [
-    ({"phase": {"type": "henyey_greenstein", "g": 0.5}}, "phase"),
+    ({"phase": {"type": "henyey_greenstein", "g": 0.97}}, "phase"),  # beyond every model's g
+    ({"phase": {"type": "henyey_greenstein", "g": 0.5}}, "known brightness error"),  # the general model's, measured
     ({"albedo": [1.0, 1.0, 1.0]}, "known brightness error"),
 ])
 def test_the_rpnn_is_refused_outside_its_domain_with_the_reason(tmp_path, volume, problem):

@@ -226,6 +226,15 @@ def test_a_tolerated_albedo_range_needs_its_measurement(tmp_path):
         load_model(path)
 
 
+@pytest.mark.parametrize("domain, name", [({"warning": 5}, "domain.warning"), ({"warning": " "}, "domain.warning"),
+                                           ({"phase": {"type": "henyey_greenstein", "mie": ""}}, "domain.phase.mie")])
+def test_measurement_records_must_say_what_was_measured(tmp_path, domain, name):
+    path = tmp_path / "m.safetensors"
+    save_model(path, ModelFile(RadiancePredictor(NetworkConfig(2, 8)), DescriptorConfig(2), domain=domain))
+    with pytest.raises(RpnnError, match=name):
+        load_model(path)
+
+
 @pytest.mark.train
 def test_make_models_builds_the_general_model(tmp_path):
     """samples/train_models.sh's default preset, with tiny data and network: conditioned

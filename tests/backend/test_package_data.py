@@ -27,7 +27,7 @@ def test_the_wheel_holds_every_shipped_model_and_its_description(tmp_path):
     with zipfile.ZipFile(wheel) as archive:
         sizes = {info.filename: info.file_size for info in archive.infolist()}
     models = [path for _, _, path in shipped_models()]
-    assert len(models) == 5
+    assert len(models) == 6  # five albedo-0.99 models and the general one
     for model in models:
         for path in (model, model.with_suffix(".json")):
             assert sizes.get(f"rpnn/neural/models/{path.name}") == path.stat().st_size, path.name

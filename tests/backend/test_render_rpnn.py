@@ -223,7 +223,8 @@ def test_the_model_is_sized_to_the_scene():
     shipped = {(levels, width) for levels, width, _ in shipped_models()}
     assert {(5, 64), (6, 64), (7, 64)} <= shipped
     assert "k5" in select_model(40.0).name and "k6" in select_model(100.0).name
-    assert "k7" in select_model(200.0).name and "k7" in select_model(5000.0).name  # the largest shipped
+    assert "k7" in select_model(200.0).name and "k10" in select_model(1000.0).name
+    assert "k10" in select_model(5000.0).name  # none spans it: the most levels shipped
 
 
 def test_shipped_model_agrees_with_the_path_tracer(tmp_path):

@@ -124,6 +124,8 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
                             "use an albedo in that range, train a model for it, or render with --method path_trace")
         warnings.append(f"volumes[0].albedo {spec.albedo.tolist()} is outside the albedo the model was trained "
                         f"for ([{lo}, {hi}]): {domain['albedo_warning']}")
+    if "warning" in domain:
+        warnings.append(f"the model's measured weakness: {domain['warning']}")
     size_mfp = cloud_size_mfp(scene)
     size_lo, size_hi = domain.get("cloud_size_mfp", [0.0, math.inf])
     if not size_lo <= size_mfp <= size_hi:

@@ -181,10 +181,18 @@ def _check_description(description: dict, json_path: Path) -> tuple[NetworkConfi
                             REEXPORT)
         _number(phase.get("g", 0.0), -1.0, 1.0, "domain.phase.g", json_path)
         _number(phase.get("tolerance", 0.0), 0.0, 2.0, "domain.phase.tolerance", json_path)
+        _text(phase, "mie", "domain.phase.mie", json_path)  # what was measured for Mie read as its mean cosine
+    _text(domain, "warning", "domain.warning", json_path)  # a measured weakness inside the domain
     _section(description, "info", json_path, {})
     if not isinstance(description.get("weights_sha256"), str):
         raise RpnnError(f"model description '{json_path}': 'weights_sha256' is missing", REEXPORT)
     return network_config, descriptor_config
+
+
+def _text(section: dict, key: str, name: str, json_path: Path) -> None:
+    if key in section and not (isinstance(section[key], str) and section[key].strip()):
+        raise RpnnError(f"model description '{json_path}': '{name}' must be a text saying what was measured",
+                        REEXPORT)
 
 
 def load_model(path: Path, device: str | torch.device = "cpu") -> ModelFile:
