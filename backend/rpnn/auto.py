@@ -338,8 +338,10 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
         bias, floor = known_error(path, bounces, scene_file, trained_albedo)
         if bias > BIAS_TOLERANCE:
             return Candidate("rpnn", model=path, refused=(
-                f"its known brightness error on this scene is {bias:.0%} (albedo "
-                f"{max(scene_file.volumes[0].albedo):g} against the training albedo {trained_albedo}, "
+                f"its known brightness error on this scene is {bias:.0%} ("
+                + (f"{path.stem}'s measured {MEASURED_BRIGHTNESS_BIAS[path.stem]:.0%} on held-out clouds, "
+                   if path.stem in MEASURED_BRIGHTNESS_BIAS else "")
+                + f"albedo {max(scene_file.volumes[0].albedo):g} against the training albedo {trained_albedo}, "
                 f"{'a sky' if _has_sky(scene_file) else 'no sky'}), more than the "
                 f"{BIAS_TOLERANCE:.0%} Auto accepts")), facts
         floor *= coverage
@@ -455,8 +457,10 @@ def _query_timing(scene: RenderScene, levels: int, path: Path, n: int = 8192) ->
         started = time.perf_counter()
         descriptor = compute_descriptor(scene.media[0], points, views, toward, model.descriptor)
         gathered = time.perf_counter()
+        # A conditioned network costs the same at any albedo and g: time it at the legacy models' ones.
+        conditions = (torch.tensor(0.99), torch.tensor(0.857)) if model.network.config.conditioned else ()
         with torch.no_grad():
-            model.network.predict(descriptor)
+            model.network.predict(descriptor, *conditions)
         gather, forward = min(gather, gathered - started), min(forward, time.perf_counter() - gathered)
     return {"model": path.stem, "levels": levels, "weights": sum(p.numel() for p in model.network.parameters()),
             "descriptor_seconds": gather / n, "network_seconds": forward / n}

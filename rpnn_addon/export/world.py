@@ -74,7 +74,12 @@ def _all_nodes(tree: bpy.types.NodeTree, seen: set | None = None):
             yield from _all_nodes(group, seen)
 
 
-def _value_text(value) -> str:
+# Nested settings deeper than this are named, not read: a struct pointing back at its
+# owner would otherwise recurse without end (node settings nest two or three deep).
+MAX_STRUCT_DEPTH = 6
+
+
+def _value_text(value, depth: int = 0) -> str:
     if isinstance(value, bpy.types.Image):
         return f"image:{value.filepath}:{tuple(value.size)}:{value.source}:{value.colorspace_settings.name}" + (
             f":{os.stat(bpy.path.abspath(value.filepath)).st_mtime_ns}" if value.filepath and os.path.isfile(
@@ -82,7 +87,7 @@ def _value_text(value) -> str:
     if isinstance(value, bpy.types.ID):
         return f"id:{value.name}"
     if isinstance(value, bpy.types.bpy_struct):  # a colour ramp, curves, image user, texture mapping
-        return _struct_text(value)
+        return _struct_text(value, depth + 1) if depth < MAX_STRUCT_DEPTH else f"struct:{type(value).__name__}"
     if hasattr(value, "__len__") and not isinstance(value, str):
         try:
             return repr(tuple(value))
@@ -91,7 +96,7 @@ def _value_text(value) -> str:
     return repr(value)
 
 
-def _struct_text(struct: bpy.types.bpy_struct) -> str:
+def _struct_text(struct: bpy.types.bpy_struct, depth: int) -> str:
     """Nested settings (colour ramp stops, curve points, image user) by value: their repr
     is a path, or for an evaluated world a memory address, and holds none of the values."""
     parts = []
@@ -99,10 +104,10 @@ def _struct_text(struct: bpy.types.bpy_struct) -> str:
         if prop.identifier in ("rna_type", "select"):
             continue
         if prop.type == "COLLECTION":
-            items = ",".join(_value_text(item) for item in getattr(struct, prop.identifier))
+            items = ",".join(_value_text(item, depth) for item in getattr(struct, prop.identifier))
             parts.append(f"{prop.identifier}=[{items}]")
         elif prop.type == "POINTER" or not prop.is_readonly:
-            parts.append(f"{prop.identifier}={_value_text(getattr(struct, prop.identifier))}")
+            parts.append(f"{prop.identifier}={_value_text(getattr(struct, prop.identifier), depth)}")
     return "{" + ";".join(parts) + "}"
 
 

@@ -144,6 +144,7 @@ def test_rpnn_with_a_missing_model(tmp_path, good, capsys):
 
 
 def test_rpnn_refuses_a_scene_outside_the_models_domain(tmp_path, good, capsys):
-    # The fixture's HG g = 0 and albedo 0.9 are outside the shipped model's training domain.
-    err = _run(tmp_path, with_value(good, ["render", "method"], "rpnn"), capsys)
+    # HG g = 0.97 is beyond every shipped model's g (the general model's ends at 0.95).
+    scene = with_value(with_value(good, ["render", "method"], "rpnn"), ["volumes", 0, "phase", "g"], 0.97)
+    err = _run(tmp_path, scene, capsys)
     assert "trained for Henyey-Greenstein" in err and "--method path_trace" in err

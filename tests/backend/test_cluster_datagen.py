@@ -183,7 +183,7 @@ def test_sigterm_cancels_the_shards_and_exits_130(ray_cluster, tmp_path):
 def test_workers_with_other_sources_are_refused(ray_cluster, tmp_path, monkeypatch):
     """Only the same code makes the same shards: a worker whose rpnn differs stops the run."""
     monkeypatch.setattr(ray_datagen, "sources_digest", lambda: "numba-0000000000000000")  # the driver's, here
-    with pytest.raises(RpnnError, match="a Ray worker runs other rpnn sources .* than the driver "
+    with pytest.raises(RpnnError, match="a datagen worker runs other rpnn sources .* than the driver "
                                         r"\(numba-0000000000000000\)") as error:
         generate_on_ray(tmp_path, "train", 1, TINY, "auto")
     assert "install the same rpnn backend on every node" in str(error.value)

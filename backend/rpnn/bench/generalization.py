@@ -40,8 +40,8 @@ from .rpnn import converged_reference, flip_noise_free, validation_scene
 
 # (albedo, phase function, cloud size in mean free paths as the model's domain measures
 # it: domain.cloud_size_mfp, the volume box's largest extent at the peak extinction). The
-# issue's cases (HG g), then a Mie cloud (Blender's default droplet, 20 um), which a
-# conditioned model reads as HG of its mean cosine.
+# issue's cases (HG g), then a Mie cloud (Blender's default droplet, 20 um): refused by a
+# model whose domain does not record Mie (docs/benchmarks.md, "Generalization").
 HG = "henyey_greenstein"
 CASES = [(1.0, {"type": HG, "g": 0.857}, 300.0), (0.95, {"type": HG, "g": 0.857}, 300.0),
          (0.85, {"type": HG, "g": 0.857}, 300.0), (1.0, {"type": HG, "g": 0.0}, 300.0),

@@ -41,7 +41,7 @@ def shard_task(config: Any, split: str, index: int, digest: str, threads: int) -
     """The body of one Ray task or `--jobs` worker: the shard file's bytes, as the one-process run makes them."""
     use_kernel_cache_of_these_sources()  # before the kernels' module is imported in this worker
     if sources_digest() != digest:
-        raise RpnnError(f"a Ray worker runs other rpnn sources ({sources_digest()}) than the driver ({digest})",
+        raise RpnnError(f"a datagen worker runs other rpnn sources ({sources_digest()}) than the driver ({digest})",
                         "install the same rpnn backend on every node of the cluster")
     set_threads(threads)
     from ..neural.datagen import encode_shard, generate_shard

@@ -91,7 +91,8 @@ def phase_within(domain: dict, phase_type: str, g: float) -> bool:
     fit counts as Henyey-Greenstein of its mean cosine where the domain records Mie as
     measured (`phase.mie`)."""
     phase = domain.get("phase", {})
-    accepted = "mie" in phase if phase_type == "mie" else phase_type == phase.get("type", "henyey_greenstein")
+    trained = phase.get("type", "henyey_greenstein")
+    accepted = phase_type == trained or (phase_type == "mie" and "mie" in phase)
     return accepted and abs(g - phase.get("g", 0.0)) <= phase.get("tolerance", 0.0) + DOMAIN_SLACK
 
 
@@ -107,12 +108,12 @@ def check_domain(model: ModelFile, scene_file: SceneFile, scene: RenderScene) ->
     if not phase_within(domain, spec.phase.type, g):
         scene_phase = (f"Mie of {spec.phase.diameter_um:g} um droplets (mean cosine {g:.3f})" if mie
                        else f"{spec.phase.type} g = {spec.phase.g}")
+        not_mie = ", not Mie" if mie and "mie" not in phase else ""
         raise RpnnError(f"volumes[0].phase: the model was trained for Henyey-Greenstein g = {phase.get('g')} "
-                        f"(+-{phase.get('tolerance')}){'' if 'mie' in phase else ', not Mie'}, the scene has "
-                        f"{scene_phase}",
+                        f"(+-{phase.get('tolerance')}){not_mie}, the scene has {scene_phase}",
                         "set the volume's anisotropy to the model's g, train a model for this phase function, "
                         "or render with --method path_trace")
-    if mie:
+    if mie and "mie" in phase:
         warnings.append(f"volumes[0].phase: Mie of {spec.phase.diameter_um:g} um droplets is read by the network as "
                         f"Henyey-Greenstein g = {g:.3f} (its mean cosine); {phase['mie']}")
     lo, hi = domain.get("albedo", [0.0, 1.0])

@@ -167,9 +167,10 @@ def _check_description(description: dict, json_path: Path) -> tuple[NetworkConfi
         _interval(domain["albedo"], 0.0, 1.0, "domain.albedo", json_path)
     if "albedo_tolerated" in domain:
         _interval(domain["albedo_tolerated"], 0.0, 1.0, "domain.albedo_tolerated", json_path)
-        if not isinstance(domain.get("albedo_warning"), str):
+        if "albedo_warning" not in domain:
             raise RpnnError(f"model description '{json_path}': 'domain.albedo_tolerated' needs the text "
                             "'domain.albedo_warning' saying what was measured there", REEXPORT)
+        _text(domain, "albedo_warning", "domain.albedo_warning", json_path)
     if "cloud_size_mfp" in domain:
         _interval(domain["cloud_size_mfp"], 0.0, 1e300, "domain.cloud_size_mfp", json_path)
     if "max_bounces" in domain:
