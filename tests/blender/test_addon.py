@@ -255,6 +255,8 @@ def test_rpnn_method_renders_through_the_operator(tmp_path):
 def test_rpnn_method_outside_the_model_domain_fails_with_the_backends_message(tmp_path):
     result = run_blender(RENDER + f"""
         scene, volume = basic_scene({str(tmp_path)!r})
+        node = volume.active_material.node_tree.nodes["Principled Volume"]
+        node.inputs["Anisotropy"].default_value = 0.97  # beyond every shipped model's g
         report(result=attempt(method="RPNN", samples=1, filepath={str(tmp_path / 'x.exr')!r}))
     """, tmp_path)
     status, message = result["result"]
@@ -411,6 +413,8 @@ def test_headless_script_with_the_bpy_wheel(tmp_path):
     blend = tmp_path / "scene.blend"
     run_blender(EXPORT + f"""
         scene, volume = basic_scene({str(tmp_path)!r})
+        node = volume.active_material.node_tree.nodes["Principled Volume"]
+        node.inputs["Anisotropy"].default_value = 0.97  # beyond every shipped model's g: RPNN refused
         bpy.ops.wm.save_as_mainfile(filepath={str(blend)!r})
         report(saved=True)
     """, tmp_path)

@@ -294,7 +294,8 @@ def test_errors_reach_the_user_as_the_engines_report_and_stop_the_animation(tmp_
         node.inputs["Density Attribute"].default_value = "heat"
         export_error = attempt(animation=True)
         node.inputs["Density Attribute"].default_value = "density"
-        scene.rpnn.method = "RPNN"  # basic_scene's isotropic-ish cloud is outside the shipped models' domain
+        scene.rpnn.method = "RPNN"
+        node.inputs["Anisotropy"].default_value = 0.97  # beyond every shipped model's g
         backend_error = attempt(animation=True)
         report(export_error=export_error, backend_error=backend_error, alive=bpy.context.scene is not None)
     """, tmp_path)
