@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import numpy as np
@@ -125,9 +126,20 @@ def test_cli_datagen_then_train(tmp_path, capsys):
     other = load_file(str(reseeded / "checkpoint.safetensors"))
     assert not torch.equal(uninterrupted["net.head.5.weight"], other["net.head.5.weight"])
     assert json.loads((reseeded / "checkpoint.json").read_text())["settings"]["seed"] == 1
-    # A checkpoint from before --seed (no "seed" in its settings) resumes as seed 0.
+    # --loss gamma trains on the Gamma deviance (another optimum: other weights) and says
+    # so in the model; every epoch records the validation mean ratio.
+    gamma = tmp_path / "gamma"
+    assert main([*train[:3], str(gamma), *train[4:], "--loss", "gamma"]) == 0
+    assert "gamma loss" in capsys.readouterr().out
+    assert not torch.equal(uninterrupted["net.head.5.weight"],
+                           load_file(str(gamma / "checkpoint.safetensors"))["net.head.5.weight"])
+    info = load_model(gamma / "model.safetensors").info
+    assert info["loss"] == "gamma" and info["settings"]["loss"] == "gamma" and info["validation_mean_ratio"] >= 0
+    assert load_model(out / "model.safetensors").info["loss"] == "log"
+    # A checkpoint from before --seed and --loss (neither in its settings) resumes as
+    # seed 0 with the log loss.
     checkpoint = json.loads((resumed / "checkpoint.json").read_text())
-    del checkpoint["settings"]["seed"]
+    del checkpoint["settings"]["seed"], checkpoint["settings"]["loss"]
     (resumed / "checkpoint.json").write_text(json.dumps(checkpoint))
     assert main(train) == 0
     # The epoch count shapes the curve, so resuming with another one is refused.
@@ -179,6 +191,7 @@ def test_the_documented_training_command_builds_installable_models(tmp_path):
     for name, levels, width in (("rpnn-k2-w8", 2, 8), ("rpnn-k3-w4", 3, 4), ("rpnn-k2-w4", 2, 4)):
         model = load_model(tmp_path / "models" / f"{name}.safetensors")
         assert (model.network.config.levels, model.network.config.width) == (levels, width)
+        assert model.info["loss"] == "log"  # the legacy recipe, as its models were made
         assert "validation" in (tmp_path / "models" / f"{name}.train.log").read_text()
     installed_datagen = json.loads((tmp_path / "models" / "datagen.json").read_text())
     assert (installed_datagen["resolution"], installed_datagen["paths_per_point"],
@@ -297,3 +310,14 @@ def test_a_killed_worker_ends_the_run_with_an_error(tmp_path):
     assert proc.returncode == 2, stderr
     assert "a datagen worker process died (killed, or out of memory) while train shards" in stderr
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_a_worker_found_dead_when_the_next_shard_is_queued_is_the_same_error(tmp_path):
+    """The race behind a killed worker: another shard finishes first, and the pool is
+    found broken when the next one is submitted, not when a result is read."""
+    class BrokenPool:
+        def submit(self, *args):
+            raise BrokenProcessPool("a child process terminated abruptly")
+
+    with pytest.raises(RpnnError, match="a datagen worker process died .* while train shards 7 were"):
+        datagen._submit_shard(BrokenPool(), lambda *args: b"", DatagenConfig(), "train", 7, "digest")

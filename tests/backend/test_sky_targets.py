@@ -96,3 +96,20 @@ def test_the_generalization_bench_runs_every_case_and_keeps_its_references(tmp_p
             assert row["refused"].strip()
         else:
             assert all(math.isfinite(row[m]) for m in ("mean_ratio", "relmse", "flip")), row["case"]
+
+
+@pytest.mark.bench
+def test_the_bench_runs_only_the_lightings_asked_for(tmp_path):
+    main(["--out", str(tmp_path), "--resolution", "12", "--samples", "2", "--reference-samples", "4",
+          "--noise-samples", "2", "--albedos", "0.9", "--sizes", "30", "--threads", "1",
+          "--lightings", "sky_texture_sun,uniform_sky"])
+    rows = json.loads((tmp_path / "sky_targets.json").read_text())["cases"]
+    assert [r["lighting"] for r in rows] == ["sky_texture_sun", "uniform_sky"]
+
+
+def test_an_unknown_lighting_is_refused_with_the_choices(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--lightings", "sky_texture_disc,sunset"])
+    assert exit_info.value.code == 2
+    message = capsys.readouterr().err
+    assert "unknown lighting sunset" in message and ",".join(LIGHTINGS) in message

@@ -97,6 +97,25 @@ def basic_scene(tmp: str, resolution=(24, 16)):
     return scene, volume
 
 
+def exr_output(scene, path: str, work: str) -> None:
+    """The RPNN engine renders `scene` to 32-bit EXR at `path`, its work files in `work`
+    (after rpnn_addon.register())."""
+    scene.render.engine = "RPNN"
+    scene.rpnn.output_dir = work
+    scene.render.image_settings.file_format = "OPEN_EXR"
+    scene.render.image_settings.color_depth = "32"
+    scene.view_settings.view_transform = "Standard"
+    scene.render.filepath = path
+
+
+def path_traced_frames_scene(tmp: str):
+    """basic_scene path traced by the RPNN engine into frames tmp/frames/f_####.exr."""
+    scene, volume = basic_scene(tmp)
+    exr_output(scene, f"{tmp}/frames/f_", tmp)
+    scene.rpnn.method = "PATH_TRACE"
+    return scene, volume
+
+
 def matrix_list(m: Matrix):
     return [list(row) for row in m]
 

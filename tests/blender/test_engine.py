@@ -15,14 +15,6 @@ ENGINE = """
         from scene_builders import *
         rpnn_addon.register()
 
-        def exr_output(scene, path, work):
-            scene.render.engine = "RPNN"
-            scene.rpnn.output_dir = work
-            scene.render.image_settings.file_format = "OPEN_EXR"
-            scene.render.image_settings.color_depth = "32"
-            scene.view_settings.view_transform = "Standard"
-            scene.render.filepath = path
-
         def attempt(**kwargs):
             try:
                 return sorted(bpy.ops.render.render(**kwargs)), ""
@@ -205,15 +197,19 @@ for line in sys.stdin:  # `rpnn serve`: one request per line, one JSON reply eac
 """
 
 
-def test_animated_camera_sun_and_world_reach_each_frames_export(tmp_path):
+def _fake_backend(tmp_path: Path) -> Path:
+    """FAKE_BACKEND as an executable in tmp_path (to pass as RPNN_BACKEND)."""
     fake = tmp_path / "fake-rpnn"
     fake.write_text(f"#!{sys.executable}\n" + FAKE_BACKEND)
     fake.chmod(0o755)
+    return fake
+
+
+def test_animated_camera_sun_and_world_reach_each_frames_export(tmp_path):
+    fake = _fake_backend(tmp_path)
     result = run_blender(ENGINE + f"""
         import math
-        scene, volume = basic_scene({str(tmp_path)!r})
-        exr_output(scene, {str(tmp_path / 'frames' / 'f_')!r}, {str(tmp_path)!r})
-        scene.rpnn.method = "PATH_TRACE"
+        scene, volume = path_traced_frames_scene({str(tmp_path)!r})
         sun = next(o for o in scene.objects if o.type == "LIGHT")
         background = scene.world.node_tree.nodes["Background"].inputs["Strength"]
         for frame, x, angle, strength in ((1, 0.0, 0.0, 1.0), (3, 2.0, 90.0, 3.0)):
@@ -391,14 +387,10 @@ def test_a_baked_world_lights_the_frame_rendered_through_the_engine(tmp_path):
 
 
 def test_an_animated_baked_world_is_baked_at_each_frame(tmp_path):
-    fake = tmp_path / "fake-rpnn"
-    fake.write_text(f"#!{sys.executable}\n" + FAKE_BACKEND)
-    fake.chmod(0o755)
+    fake = _fake_backend(tmp_path)
     result = run_blender(ENGINE + f"""
-        scene, volume = basic_scene({str(tmp_path)!r})
-""" + GRADIENT_WORLD + f"""
-        exr_output(scene, {str(tmp_path / 'frames' / 'f_')!r}, {str(tmp_path)!r})
-        scene.rpnn.method = "PATH_TRACE"
+        scene, volume = path_traced_frames_scene({str(tmp_path)!r})
+""" + GRADIENT_WORLD + """
         scene.rpnn.sky_bake_width = 64
         blue = combine.inputs["Blue"]
         for frame, value in ((1, 0.3), (2, 0.6)):

@@ -3,11 +3,12 @@ times, errors with a reference's noise removed, converged references cached on d
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import math
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -16,6 +17,20 @@ from ..image_io import read_exr, to_srgb8, write_exr, write_png
 from ..render import RenderResult
 
 RESOLVED_FRACTION = 0.25  # errors below this fraction of the reference's noise are not resolved
+
+
+def name_list(choices: Iterable[str], what: str) -> Callable[[str], list[str]]:
+    """An argparse type: comma-separated names from `choices`; an unknown one is refused
+    with the choices (argparse's exit 2)."""
+    choices = list(choices)
+
+    def parse(text: str) -> list[str]:
+        names = text.split(",")
+        unknown = [name for name in names if name not in choices]
+        if unknown:
+            raise argparse.ArgumentTypeError(f"unknown {what} {', '.join(unknown)}: choose from {','.join(choices)}")
+        return names
+    return parse
 
 
 def time_to_reach(error: float, times: np.ndarray, errors: np.ndarray) -> float:

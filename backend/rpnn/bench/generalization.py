@@ -78,14 +78,29 @@ def measure_case(args: argparse.Namespace, index: int, albedo: float, phase: dic
     scene_file = parse_scene(data)
     scene = build_render_scene(scene_file)
     row = {"case": name, "cloud": index, "albedo": albedo, "phase": phase, "size_mfp": size_mfp}
-    key = {"scene": data, "bounces": MAX_BOUNCES}
+    reference, seconds, independent = case_references(args, scene, {"scene": data, "bounces": MAX_BOUNCES}, name)
+    noise = reference_relmse_noise(args, reference, independent)
+    row.update(reference_seconds=seconds, reference_relmse_noise=noise)
+    return {**row, **rpnn_row(args, scene_file, scene, name, reference, independent, noise)}
+
+
+def case_references(args: argparse.Namespace, scene: RenderScene, key: dict,
+                    name: str) -> tuple[np.ndarray, float | None, np.ndarray]:
+    """A case's converged reference of args.reference_samples (kept in args.out as `name`
+    under `key`), its seconds, and the independent path-traced image of args.noise_samples
+    that measures its noise (reference_relmse_noise)."""
     reference, seconds = converged_reference(scene, key, args.reference_samples, 7, args.out, name,
                                              max_bounces=MAX_BOUNCES)
     independent = render_path_traced(scene, args.noise_samples, NOISE_SEED, MAX_BOUNCES).rgba
-    noise = reference_noise([{"relmse": relmse(independent, reference), "spp": args.noise_samples}],
-                            args.reference_samples)
-    row.update(reference_seconds=seconds, reference_relmse_noise=noise)
-    return {**row, **rpnn_row(args, scene_file, scene, name, reference, independent, noise)}
+    return reference, seconds, independent
+
+
+def reference_relmse_noise(args: argparse.Namespace, reference: np.ndarray, independent: np.ndarray,
+                           mask: np.ndarray | None = None) -> float:
+    """The relMSE the reference's own noise adds to every error measured against it over
+    `mask`'s pixels (all without one), from the independent image's relMSE against it."""
+    return reference_noise([{"relmse": relmse(independent, reference, mask=mask), "spp": args.noise_samples}],
+                           args.reference_samples)
 
 
 def rpnn_row(args: argparse.Namespace, scene_file: SceneFile, scene: RenderScene, name: str, reference: np.ndarray,

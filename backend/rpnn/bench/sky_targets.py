@@ -31,18 +31,15 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_path
-from ..compare import relmse
 from ..environment import LUMINANCE, painted_sky
 from ..errors import RpnnError
 from ..image_io import read_exr, write_exr
 from ..process import set_threads
-from ..render import render_path_traced
 from ..scene.build import build_render_scene
 from ..scene.format import parse_scene
-from .common import reference_noise
-from .generalization import (HG, MAX_BOUNCES, NOISE_SEED, TARGETS, add_common_arguments, case_scene,
-                             print_row, rpnn_row)
-from .rpnn import converged_reference
+from .common import name_list
+from .generalization import (HG, MAX_BOUNCES, TARGETS, add_common_arguments, case_references, case_scene,
+                             print_row, reference_relmse_noise, rpnn_row)
 
 SKIES = Path(__file__).resolve().parents[3] / "samples" / "skies"
 SKY_TEXTURE_DISC, SKY_TEXTURE_NO_DISC = "sky_texture_disc.exr", "sky_texture_no_disc.exr"
@@ -148,16 +145,13 @@ def measure_case(args: argparse.Namespace, skies: Skies, index: int, albedo: flo
     row = {"case": name, "cloud": index, "albedo": albedo, "size_mfp": size_mfp, "lighting": lighting,
            "sky": data["sky"], "suns": data["suns"]}
     key = {"scene": data, "bounces": MAX_BOUNCES, "map": skies.digests.get(data["sky"].get("map"))}
-    reference, seconds = converged_reference(scene, key, args.reference_samples, 7, args.out, name,
-                                             max_bounces=MAX_BOUNCES)
+    reference, seconds, independent = case_references(args, scene, key, name)
     cloud = reference[..., 3] > CLOUD_ALPHA
-    independent = render_path_traced(scene, args.noise_samples, NOISE_SEED, MAX_BOUNCES).rgba
     row.update(reference_seconds=seconds, cloud_pixels=int(cloud.sum()),
                reference_cloud_mean=reference[..., :3][cloud].astype(np.float64).mean(axis=0).tolist())
     if not cloud.any():
         return {**row, "refused": f"no pixel of the reference has alpha above {CLOUD_ALPHA}: nothing to measure"}
-    noise = reference_noise([{"relmse": relmse(independent, reference, mask=cloud), "spp": args.noise_samples}],
-                            args.reference_samples)
+    noise = reference_relmse_noise(args, reference, independent, mask=cloud)
     row["reference_relmse_noise"] = noise
     return {**row, **rpnn_row(args, scene_file, scene, name, reference, independent, noise, mask=cloud)}
 
@@ -174,6 +168,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--albedos", type=_floats, default=[1.0, 0.9])
     parser.add_argument("--sizes", type=_floats, default=[30.0, 300.0], help="cloud sizes in mean free paths")
     parser.add_argument("--skies", type=Path, default=SKIES, help="folder of the baked Sky Texture maps")
+    parser.add_argument("--lightings", type=name_list(LIGHTINGS, "lighting"), default=LIGHTINGS,
+                        help="comma-separated lighting cases (default: all six)")
     args = parser.parse_args(argv)
     set_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -185,7 +181,7 @@ def main(argv: list[str] | None = None) -> None:
     for index in range(args.clouds):
         for albedo in args.albedos:
             for size_mfp in args.sizes:
-                for lighting in LIGHTINGS:
+                for lighting in args.lightings:
                     row = measure_case(args, skies, index, albedo, size_mfp, lighting)
                     rows.append(row)
                     print_row(row, 44)

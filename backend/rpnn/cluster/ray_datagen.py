@@ -6,15 +6,18 @@ a worker that dies mid-shard leaves nothing behind (Ray retries its task)."""
 from __future__ import annotations
 
 import functools
-import itertools
 import signal
 import socket
 import threading
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 from ..errors import RpnnError
 from ..process import PACKAGE, kernel_cache_dir, set_threads, use_kernel_cache_of_these_sources
+
+if TYPE_CHECKING:  # imported where used: a worker must set its kernel cache before the kernels load
+    from ..neural.datagen import ShardTasks
 
 RAY_FIX = "install the cluster extra (pip install './backend[cluster]', which brings ray 2.60), or drop --ray"
 RETRIES = 3  # re-runs of a shard whose worker or node died
@@ -88,48 +91,37 @@ def generate_on_ray(folder: Path, split: str, shards: int, config: Any, address:
     """rpnn.neural.datagen.generate with the missing shards as Ray tasks of
     `threads_per_shard` CPUs each; the same files, bit for bit. Returns how many were
     written."""
-    from ..neural.datagen import missing_shards, shard_path, write_config, write_shard
+    from ..neural.datagen import write_config, write_missing_shards
 
     ray = import_ray()
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     write_config(folder, config)
-    todo = missing_shards(folder, shards)
-    done = shards - len(todo)
-    if progress is not None:
-        progress(done, shards)
-    if not todo:
-        return 0
+    return write_missing_shards(folder, shards, progress,
+                                lambda _missing: _ray_tasks(ray, address, config, split, threads_per_shard))
+
+
+@contextmanager
+def _ray_tasks(ray: Any, address: str, config: Any, split: str, threads_per_shard: int) -> Iterator[ShardTasks]:
+    """Shard tasks on the cluster at `address`, left on leaving if this call joined it."""
+    from ..neural.datagen import ShardTasks
+
     joined = connect(ray, address)
-    pending: dict[Any, int] = {}
     try:
         task = ray.remote(num_cpus=threads_per_shard, max_retries=RETRIES)(shard_task)
         window = max(1, IN_FLIGHT_PER_CPU * int(ray.cluster_resources().get("CPU", 1)) // threads_per_shard)
         digest = sources_digest()
-        queue = iter(todo)
 
-        def submit(index: int) -> None:
-            pending[task.remote(config, split, index, digest, threads_per_shard)] = index
+        def cancel(refs: list[Any]) -> None:
+            for ref in refs:
+                ray.cancel(ref, force=True)
 
-        for index in itertools.islice(queue, window):
-            submit(index)
-        while pending:
-            (ready,), _ = ray.wait(list(pending), num_returns=1)
-            index = pending.pop(ready)
-            write_shard(shard_path(folder, index), _result(ray, ready, split, index))
-            del ready  # the shard's bytes leave the object store
-            done += 1
-            if progress is not None:
-                progress(done, shards)
-            index = next(queue, None)
-            if index is not None:
-                submit(index)
+        yield ShardTasks(window, lambda index: task.remote(config, split, index, digest, threads_per_shard),
+                         lambda refs: ray.wait(refs, num_returns=1)[0],
+                         lambda ref, index, _in_flight: _result(ray, ref, split, index), cancel)
     finally:
-        for ref in pending:  # a cancel or a failed shard: stop the rest
-            ray.cancel(ref, force=True)
         if joined:
             ray.shutdown()
-    return len(todo)
 
 
 def _result(ray: Any, ref: Any, split: str, index: int) -> bytes:

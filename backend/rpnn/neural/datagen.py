@@ -24,6 +24,7 @@ validation use disjoint cloud seeds.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import json
 import math
@@ -31,9 +32,10 @@ import multiprocessing
 import signal
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 import torch
@@ -250,7 +252,7 @@ def generate(folder: Path, split: str, shards: int, config: DatagenConfig,
     folder.mkdir(parents=True, exist_ok=True)
     write_config(folder, config)
     if jobs > 1:
-        return _generate_in_processes(folder, split, shards, config, progress, jobs)
+        return write_missing_shards(folder, shards, progress, functools.partial(_worker_processes, config, split, jobs))
     written = 0
     for index in range(shards):
         path = shard_path(folder, index)
@@ -266,51 +268,80 @@ IN_FLIGHT_PER_JOB = 2  # submitted shards per worker: none waits idle, the drive
 JOBS_FIX = "rerun with --jobs 1 for the full traceback; rerunning resumes (finished shards are kept)"
 
 
-def _generate_in_processes(folder: Path, split: str, shards: int, config: DatagenConfig,
-                           progress: Callable[[int, int], None] | None, jobs: int) -> int:
-    """generate's missing shards in `jobs` spawned processes running Ray's task body
-    (rpnn.cluster.ray_datagen.shard_task, one thread); this process writes each shard
-    atomically as it arrives. A cancel or a failed shard ends the workers at once."""
-    from ..cluster.ray_datagen import shard_task, sources_digest
+@dataclass(frozen=True)
+class ShardTasks:
+    """Shards made elsewhere (generate's worker processes, a Ray cluster's tasks) as
+    write_missing_shards drives them; a task is whatever `submit` returns."""
+    window: int  # tasks in flight at once
+    submit: Callable[[int], Any]  # a shard index -> the task making that shard
+    finished: Callable[[list[Any]], Iterable[Any]]  # waits until some of these tasks end: those
+    result: Callable[[Any, int, list[int]], bytes]  # (task, its shard, the shards in flight) -> the file's bytes
+    cancel: Callable[[list[Any]], None]  # ends these unfinished tasks at once
 
+
+def write_missing_shards(folder: Path, shards: int, progress: Callable[[int, int], None] | None,
+                         start: Callable[[int], AbstractContextManager[ShardTasks]]) -> int:
+    """The driver of generate's worker processes and of Ray's tasks: `window` of the
+    shards missing from `folder` in flight, each written atomically as it arrives (in
+    shard order where several do) and the next submitted in its place; a cancel or a
+    failed shard cancels the rest. `start(missing count)`, entered only when a shard is
+    missing, makes the tasks; leaving it ends what ran them. Returns how many were written."""
     todo = missing_shards(folder, shards)
     done = shards - len(todo)
     if progress is not None:
         progress(done, shards)
     if not todo:
         return 0
-    digest = sources_digest()
-    queue = iter(todo)
-    # spawn, not fork: a forked child inherits numba's and torch's thread pools half set up.
-    pool = ProcessPoolExecutor(min(jobs, len(todo)), mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_leave_interrupts_to_the_driver)
-    pending: dict[Future, int] = {}
+    with start(len(todo)) as tasks:
+        queue = iter(todo)
+        pending: dict[Any, int] = {}
+        try:
+            for index in itertools.islice(queue, tasks.window):
+                pending[tasks.submit(index)] = index
+            while pending:
+                finished = sorted(tasks.finished(list(pending)), key=pending.__getitem__)
+                while finished:
+                    task = finished.pop(0)
+                    index = pending[task]
+                    data = tasks.result(task, index, sorted(pending.values()))
+                    del pending[task], task  # nothing holds a Ray task now: its bytes leave the object store
+                    write_shard(shard_path(folder, index), data)
+                    done += 1
+                    if progress is not None:
+                        progress(done, shards)
+                    index = next(queue, None)
+                    if index is not None:
+                        pending[tasks.submit(index)] = index
+        finally:
+            if pending:  # a cancel or a failed shard
+                tasks.cancel(list(pending))
+    return len(todo)
 
-    def submit(index: int) -> None:
-        pending[pool.submit(shard_task, config, split, index, digest, 1)] = index
+
+@contextmanager
+def _worker_processes(config: DatagenConfig, split: str, jobs: int, missing: int) -> Iterator[ShardTasks]:
+    """generate's shards in `jobs` spawned processes running Ray's task body
+    (rpnn.cluster.ray_datagen.shard_task, one thread). A cancel or a failed shard ends
+    the workers at once."""
+    from ..cluster.ray_datagen import shard_task, sources_digest
+
+    digest = sources_digest()
+    # spawn, not fork: a forked child inherits numba's and torch's thread pools half set up.
+    pool = ProcessPoolExecutor(min(jobs, missing), mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_leave_interrupts_to_the_driver)
+
+    def terminate(_unfinished: list[Future]) -> None:  # shutdown alone would wait for the running shards
+        for process in list(pool._processes.values()):  # what Python 3.14's terminate_workers() does
+            process.terminate()
 
     try:
-        for index in itertools.islice(queue, IN_FLIGHT_PER_JOB * jobs):
-            submit(index)
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in sorted(finished, key=pending.__getitem__):
-                index = pending[future]
-                data = _shard_bytes(future, split, index, sorted(pending.values()))
-                del pending[future]
-                write_shard(shard_path(folder, index), data)
-                done += 1
-                if progress is not None:
-                    progress(done, shards)
-                index = next(queue, None)
-                if index is not None:
-                    submit(index)
+        yield ShardTasks(IN_FLIGHT_PER_JOB * jobs,
+                         lambda index: _submit_shard(pool, shard_task, config, split, index, digest),
+                         lambda futures: wait(futures, return_when=FIRST_COMPLETED)[0],
+                         lambda future, index, in_flight: _shard_bytes(future, split, index, in_flight),
+                         terminate)
     finally:
-        if pending:  # a cancel or a failed shard: shutdown alone would wait for the running shards
-            for process in list(pool._processes.values()):  # what Python 3.14's terminate_workers() does
-                process.terminate()
         pool.shutdown(wait=True, cancel_futures=True)
-    return len(todo)
 
 
 def _leave_interrupts_to_the_driver() -> None:
@@ -319,14 +350,22 @@ def _leave_interrupts_to_the_driver() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _submit_shard(pool: ProcessPoolExecutor, shard_task: Callable[..., bytes], config: DatagenConfig,
+                  split: str, index: int, digest: str) -> Future:
+    """Shard `index` queued on the pool, or the dead-worker RpnnError: a worker killed
+    while another shard finished is seen here, when the next shard is submitted."""
+    try:
+        return pool.submit(shard_task, config, split, index, digest, 1)
+    except BrokenProcessPool:
+        raise _worker_died(split, [index]) from None
+
+
 def _shard_bytes(future: Future, split: str, index: int, in_flight: list[int]) -> bytes:
     """A worker's shard, or an RpnnError naming the shard that failed."""
     try:
         return future.result()
     except BrokenProcessPool:
-        raise RpnnError(f"a datagen worker process died (killed, or out of memory) while {split} shards "
-                        f"{', '.join(map(str, in_flight))} were in flight",
-                        f"check the memory; {JOBS_FIX}") from None
+        raise _worker_died(split, in_flight) from None
     except RpnnError:
         raise
     except Exception as exc:
@@ -334,6 +373,12 @@ def _shard_bytes(future: Future, split: str, index: int, in_flight: list[int]) -
         if not message.startswith(f"{split} shard {index}:"):
             message = f"{split} shard {index}: {type(exc).__name__}: {message}"
         raise RpnnError(message, JOBS_FIX) from exc
+
+
+def _worker_died(split: str, shards: list[int]) -> RpnnError:
+    return RpnnError(f"a datagen worker process died (killed, or out of memory) while {split} shards "
+                     f"{', '.join(map(str, shards))} were in flight or being queued",
+                     f"check the memory; {JOBS_FIX}")
 
 
 def encode_shard(tensors: dict[str, torch.Tensor], split: str) -> bytes:
