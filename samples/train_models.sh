@@ -2,7 +2,7 @@
 # Regenerate training data and retrain shipped RPNN models (`make models`). Two presets:
 #   PRESET=general (default)  the conditioned model rpnn-general-k10-w64 (albedo 0.8-1 and
 #                             g 0-0.95 as inputs, clouds of 5-2000 mean free paths);
-#                             about 1.2 hours on this 2-core CPU (measured 2026-12-22:
+#                             about 1 hour on this 2-core CPU (measured 2026-12-22:
 #                             backend/rpnn/neural/models/README.md)
 #   PRESET=legacy             the five albedo-0.99, g-0.857 models (about an hour)
 # Resumable: data shards and training checkpoints already in WORK are kept, so after an
@@ -25,14 +25,15 @@ case "$PRESET" in
     general)
         WORK=${WORK:-out/models-general}; SHARDS=${SHARDS:-4000}; TRAIN_PATHS=${TRAIN_PATHS:-256}
         VALIDATION_POINTS=${VALIDATION_POINTS:-128}; VALIDATION_PATHS=${VALIDATION_PATHS:-256}
-        LADDER=${LADDER:-"10:64:30"}; PREFIX=rpnn-general-; DATAGEN_JSON=datagen-general.json
+        LADDER=${LADDER:-"10:64:15"}; PREFIX=rpnn-general-; DATAGEN_JSON=datagen-general.json
+        LOSS=gamma  # the mean of the noisy targets, not their geometric mean (docs/rpnn.md, "Network and training")
         # What the data covers: albedo, g and cloud sizes are drawn per shard.
         CONDITIONS="--min-albedo 0.8 --phase-g 0 0.95 --cloud-size-mfp 5 2000 --max-bounces 16384" ;;
     legacy)
         WORK=${WORK:-out/models}; SHARDS=${SHARDS:-7200}; TRAIN_PATHS=${TRAIN_PATHS:-512}
         VALIDATION_POINTS=${VALIDATION_POINTS:-256}; VALIDATION_PATHS=${VALIDATION_PATHS:-512}
         LADDER=${LADDER:-"7:128:30 5:64:30 6:64:30 7:32:30 7:64:30"}  # the longest first
-        PREFIX=rpnn-; DATAGEN_JSON=datagen.json; CONDITIONS="" ;;
+        PREFIX=rpnn-; DATAGEN_JSON=datagen.json; CONDITIONS=""; LOSS=log ;;
     *) echo "error: PRESET is '$PRESET'; use general or legacy" >&2; exit 2 ;;
 esac
 RPNN=${RPNN:-.venv/bin/rpnn}
@@ -58,7 +59,7 @@ train_and_install() {  # levels width epochs
     local name="${PREFIX}k$1-w$2"
     # shellcheck disable=SC2086
     "$RPNN" train "$WORK/data/train" "$WORK/data/validation" "$WORK/$name" \
-        --levels "$1" --width "$2" --epochs "$3" --threads 1 $TRAIN_ARGS \
+        --levels "$1" --width "$2" --epochs "$3" --loss "$LOSS" --threads 1 $TRAIN_ARGS \
         | tee -a "$WORK/$name.train.log" | sed -u "s/^/$name  /"  # -a: a resumed run adds to the log
     cp "$WORK/$name/model.safetensors" "$INSTALL/$name.safetensors"
     cp "$WORK/$name/model.json" "$INSTALL/$name.json"

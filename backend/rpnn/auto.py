@@ -46,10 +46,16 @@ MODEL_RELMSE_FLOOR = {
     "rpnn-k7-w64": (0.0008, 0.0005), "rpnn-k7-w128": (0.0011, 0.0008)}
 FLOOR_COVERAGE = 0.5
 MODEL_BRIGHTNESS_BIAS = 0.02
-# Models whose measured brightness error is larger: the worst case of
-# `python -m rpnn.bench.generalization` (docs/benchmarks.md, "Generalization", 2026-12-22:
-# 16% too dark on a held-out 1000-mfp white cloud at g 0.857).
-MEASURED_BRIGHTNESS_BIAS = {"rpnn-general-k10-w64": 0.16}
+# Models measured on held-out clouds: per lighting, (size in mean free paths, the worst
+# |mean ratio - 1| over the measured cases up to that size), the sizes rising. A scene takes
+# the first size at or above its own (the error grows with optical depth); beyond the last
+# the error is unknown and the model is not used. A scene under a sky takes the worse of
+# both tables: its sun is lit as under a black sky. Black sky: the held-out cases of
+# `python -m rpnn.bench.generalization` and the model's validation bands (docs/benchmarks.md,
+# "Generalization"); a sky: `python -m rpnn.bench.sky_targets` (docs/sky.md, "Targets"). 2026-12-22.
+MEASURED_BRIGHTNESS_BIAS = {"rpnn-general-k10-w64": {
+    "black sky": ((30.0, 0.016), (300.0, 0.038), (1000.0, 0.11)),
+    "sky": ((30.0, 0.029), (300.0, 0.029))}}
 # Measured darkening outside the training: 13% (cumulus) to 26% (dense stratus) at albedo
 # 1.0 for models trained at 0.99 (taken as linear in the albedo's distance: the worst per
 # 0.01); 2% more under a sky, whose multiple scattering the network predicts through its
@@ -256,10 +262,31 @@ def rpnn_seconds_per_sample(counts: PathCounts, explicit_bounces: int, traced_pa
                         + fallback_fraction * fallback_paths * fallback_path))
 
 
-def known_error(model_path: Path, explicit_bounces: int, scene_file: SceneFile, trained_albedo) -> tuple[float, float]:
-    """(relative brightness bias, relMSE floor per unit of cloud coverage) a model is known
-    to render this scene with: its measured floor, and the measured darkening for an albedo
-    away from its training albedo or a sky (unknown models: the worst shipped floor)."""
+def measured_bias(model_name: str, size_mfp: float, sky: bool) -> tuple[float, str] | None:
+    """A held-out-measured model's brightness error for a cloud of `size_mfp` under a sky or
+    not, and what it rests on (inf beyond the sizes measured); None for the other models."""
+    tables = MEASURED_BRIGHTNESS_BIAS.get(model_name)
+    if tables is None:
+        return None
+    worst, basis = 0.0, ""
+    for lighting in ("black sky", "sky") if sky else ("black sky",):
+        bigger = [(size, bias) for size, bias in tables[lighting] if size_mfp <= size]
+        if not bigger:
+            largest = tables[lighting][-1][0]
+            return math.inf, (f"{model_name} was measured on held-out clouds of up to {largest:g} mfp "
+                              f"({lighting}), this one is {size_mfp:.0f}")
+        size, bias = bigger[0]
+        if bias >= worst:
+            worst, basis = bias, f"{model_name}'s measured {bias:.1%} on held-out clouds of up to {size:g} mfp ({lighting})"
+    return worst, basis
+
+
+def known_error(model_path: Path, explicit_bounces: int, scene_file: SceneFile, trained_albedo,
+                size_mfp: float) -> tuple[float, float, str]:
+    """(relative brightness bias, relMSE floor per unit of cloud coverage, what the bias
+    rests on) a model is known to render this scene with: its measured floor, and its
+    held-out measurement at the cloud's size (`size_mfp`) or the measured darkening for an
+    albedo away from its training albedo or a sky (unknown models: the worst shipped floor)."""
     floors = MODEL_RELMSE_FLOOR.get(model_path.stem)
     floor = (max(f[min(explicit_bounces, 1)] for f in MODEL_RELMSE_FLOOR.values()) if floors is None
              else floors[min(explicit_bounces, 1)]) / FLOOR_COVERAGE
@@ -267,11 +294,16 @@ def known_error(model_path: Path, explicit_bounces: int, scene_file: SceneFile, 
     albedo = np.asarray(scene_file.volumes[0].albedo, dtype=np.float64)
     lo, hi = float(trained.min()), float(trained.max())
     distance = float(np.max(np.maximum(lo - albedo, 0.0) + np.maximum(albedo - hi, 0.0)))
-    bias = MEASURED_BRIGHTNESS_BIAS.get(model_path.stem, MODEL_BRIGHTNESS_BIAS) + \
-        ALBEDO_BIAS_PER_HUNDREDTH * distance / 0.01
-    if _has_sky(scene_file):
-        bias += SKY_BIAS
-    return bias, floor + bias * bias
+    sky = _has_sky(scene_file)
+    measured = measured_bias(model_path.stem, size_mfp, sky)
+    if measured is None:
+        bias = MODEL_BRIGHTNESS_BIAS + (SKY_BIAS if sky else 0.0)
+        basis = f"{'a sky' if sky else 'no sky'}"
+    else:
+        bias, basis = measured
+    bias += ALBEDO_BIAS_PER_HUNDREDTH * distance / 0.01
+    basis += f", albedo {max(scene_file.volumes[0].albedo):g} against the training albedo {trained_albedo}"
+    return bias, floor + bias * bias, basis
 
 
 def _has_sky(scene_file: SceneFile) -> bool:
@@ -318,7 +350,7 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
                     fallback_paths: int) -> tuple[Candidate, dict]:
     """The RPNN with the scene's model: refused, or its samples for `target` and predicted seconds."""
     from .neural.catalogue import model_for_scene
-    from .neural.domain import check_domain
+    from .neural.domain import check_domain, cloud_size_mfp
     from .neural.model_io import load_model
     from .neural.plan import explicit_bounces_for, plan_direct_samples
     from .neural.renderer import SKY_DIRECTIONS, render_rpnn
@@ -331,19 +363,16 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
         return Candidate("rpnn", model=path, refused=exc.problem), {}
     # The trained albedo range (a conditioned model's data spans one; datagen's `albedo` is then unused).
     trained_albedo = model.domain.get("albedo", [0.0, 1.0])
+    size_mfp = cloud_size_mfp(scene)
     coverage = counts.coverage()
     bounces = 0 if explicit_bounces == "auto" else int(explicit_bounces)
     facts: dict = {}
     for attempt in range(2):  # `auto` explicit bounces depend on the samples, which depend on the estimator's noise
-        bias, floor = known_error(path, bounces, scene_file, trained_albedo)
+        bias, floor, basis = known_error(path, bounces, scene_file, trained_albedo, size_mfp)
         if bias > BIAS_TOLERANCE:
             return Candidate("rpnn", model=path, refused=(
-                f"its known brightness error on this scene is {bias:.0%} ("
-                + (f"{path.stem}'s measured {MEASURED_BRIGHTNESS_BIAS[path.stem]:.0%} on held-out clouds, "
-                   if path.stem in MEASURED_BRIGHTNESS_BIAS else "")
-                + f"albedo {max(scene_file.volumes[0].albedo):g} against the training albedo {trained_albedo}, "
-                f"{'a sky' if _has_sky(scene_file) else 'no sky'}), more than the "
-                f"{BIAS_TOLERANCE:.0%} Auto accepts")), facts
+                f"its known brightness error on this scene is {'unmeasured' if math.isinf(bias) else f'{bias:.0%}'} "
+                f"({basis}), more than the {BIAS_TOLERANCE:.0%} Auto accepts")), facts
         floor *= coverage
         if floor >= target:
             return Candidate("rpnn", model=path, refused=(

@@ -205,6 +205,9 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument("--final-learning-rate", type=_positive_float, default=1e-5,
                        help="the rate at the last step (cosine decay; equal to --learning-rate for a constant rate)")
     train.add_argument("--epochs", type=_positive_int, default=20)
+    train.add_argument("--loss", choices=("log", "gamma"), default="log",
+                       help="log: squared error of log(1 + L_i), whose optimum is the geometric mean of the noisy "
+                            "targets; gamma: the Gamma deviance of 1 + L_i, whose optimum is their mean")
     train.add_argument("--seed", type=_seed, default=0, help="seed of the initial weights and the batch order")
     train.add_argument("--minutes", type=_non_negative_float, help="stop after this much training time (resumable)")
     # The shipped networks are too small for torch's threads to pay: on the 2-core

@@ -69,16 +69,42 @@ def test_a_dense_cloud_in_the_models_domain_gets_the_rpnn(tmp_path):
 
 
 @pytest.mark.parametrize("volume, problem", [
-    ({"phase": {"type": "henyey_greenstein", "g": 0.97}}, "phase"),  # beyond every model's g
-    ({"phase": {"type": "henyey_greenstein", "g": 0.5}}, "known brightness error"),  # the general model's, measured
-    ({"albedo": [1.0, 1.0, 1.0]}, "known brightness error"),
+    ({"density": 75.0, "phase": {"type": "henyey_greenstein", "g": 0.97}}, "phase"),  # beyond every model's g
+    # medium at density 250 is 350 mfp: the general model's measured error there is 11%.
+    ({"density": 250.0, "phase": {"type": "henyey_greenstein", "g": 0.5}}, "known brightness error on this scene is 11%"),
+    # 1050 mfp: beyond the held-out clouds it was measured on.
+    ({"density": 750.0, "albedo": [1.0, 1.0, 1.0]}, "known brightness error on this scene is unmeasured"),
 ])
 def test_the_rpnn_is_refused_outside_its_domain_with_the_reason(tmp_path, volume, problem):
-    choice = _choose(tmp_path, "medium", density=75.0, **volume)
+    choice = _choose(tmp_path, "medium", **volume)
     rpnn = choice.candidates[1]
     assert choice.chosen.method == "path_trace"
     assert rpnn.refused is not None and problem in rpnn.refused
     assert rpnn.refused in choice.reason
+
+
+def test_a_white_cloud_within_the_measured_sizes_is_weighed_not_refused(tmp_path):
+    # 105 mfp at albedo 1.0: the general model's measured error up to 300 mfp is under 5%.
+    choice = _choose(tmp_path, "medium", density=75.0, albedo=[1.0, 1.0, 1.0])
+    rpnn = choice.candidates[1]
+    assert rpnn.model is not None and rpnn.model.stem == "rpnn-general-k10-w64"
+    assert rpnn.refused is None, rpnn.refused
+    assert rpnn.seconds > 0.0
+
+
+def test_the_measured_bias_is_the_next_measured_size_and_the_worse_lighting(monkeypatch):
+    monkeypatch.setitem(auto.MEASURED_BRIGHTNESS_BIAS, "m", {
+        "black sky": ((30.0, 0.01), (300.0, 0.04)), "sky": ((300.0, 0.02), (1000.0, 0.07))})
+    assert auto.measured_bias("m", 10.0, sky=False)[0] == 0.01
+    assert auto.measured_bias("m", 30.0, sky=False)[0] == 0.01
+    assert auto.measured_bias("m", 31.0, sky=False)[0] == 0.04
+    bias, basis = auto.measured_bias("m", 500.0, sky=False)
+    assert bias == float("inf") and "up to 300 mfp" in basis and "500" in basis
+    # Under a sky the sun's share is measured under a black sky: the worse of the two.
+    assert auto.measured_bias("m", 100.0, sky=True) == (0.04, "m's measured 4.0% on held-out clouds of up to 300 mfp (black sky)")
+    assert auto.measured_bias("m", 20.0, sky=True)[0] == 0.02
+    assert auto.measured_bias("m", 500.0, sky=True)[0] == float("inf")  # the black-sky table ends at 300
+    assert auto.measured_bias("rpnn-k7-w64", 100.0, sky=True) is None
 
 
 def test_the_choice_is_reported_and_recorded_in_the_exr(tmp_path, capsys):

@@ -250,6 +250,7 @@ def test_make_models_builds_the_general_model(tmp_path):
     assert model.network.config.inputs == CONDITIONED
     assert model.domain["albedo"] == [0.8, 1.0] and model.domain["cloud_size_mfp"] == [5.0, 2000.0]
     assert model.domain["max_bounces"] == 512  # the later option wins
+    assert model.info["loss"] == "gamma"  # the general recipe fits the targets' mean
     assert json.loads((tmp_path / "models" / "datagen-general.json").read_text())["min_albedo"] == 0.8
 
 

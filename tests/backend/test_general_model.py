@@ -52,13 +52,10 @@ def _rpnn_over_path_traced(tmp_path, g: float) -> float:
     return float(predicted[..., :3].mean() / render_path_traced(scene, 256, 2, 16384).rgba[..., :3].mean())
 
 
-def test_a_dense_white_held_out_cloud_is_within_five_percent_of_path_tracing(tmp_path):
-    assert _rpnn_over_path_traced(tmp_path, 0.5) == pytest.approx(1.0, abs=0.05)
-
-
-@pytest.mark.xfail(strict=True, reason="measured 8-11% too dark at g 0.857 (docs/benchmarks.md, 'Generalization')")
-def test_a_dense_white_forward_scattering_cloud_is_within_five_percent(tmp_path):
-    assert _rpnn_over_path_traced(tmp_path, 0.857) == pytest.approx(1.0, abs=0.05)
+@pytest.mark.parametrize("g", [0.5, 0.857])
+def test_a_dense_white_held_out_cloud_is_within_five_percent_of_path_tracing(tmp_path, g):
+    """At g 0.857 the model trained on the log loss was 11% too dark here (0.894)."""
+    assert _rpnn_over_path_traced(tmp_path, g) == pytest.approx(1.0, abs=0.05)
 
 
 def test_the_general_model_names_its_measured_weakness(tmp_path):

@@ -9,7 +9,7 @@ import torch
 from rpnn.neural.descriptor import POINTS_PER_LEVEL, Descriptor, DescriptorConfig
 from rpnn.errors import RpnnError
 from rpnn.neural.model_io import ModelFile, load_model, save_model
-from rpnn.neural.network import NetworkConfig, RadiancePredictor, log_loss
+from rpnn.neural.network import NetworkConfig, RadiancePredictor, gamma_deviance, log_loss
 
 
 def test_paper_size_has_about_1_3_million_weights():
@@ -42,6 +42,25 @@ def test_tiny_training_lowers_the_loss():
     with torch.no_grad():
         after = float(log_loss(net(held_out[0], held_out[1]), held_out[2]))
     assert after < 0.2 * before
+
+
+@pytest.mark.parametrize("loss, expected", [(log_loss, "geometric"), (gamma_deviance, "arithmetic")])
+def test_the_losses_optimum_is_the_geometric_or_the_arithmetic_mean(loss, expected):
+    """One output fitted to heavy-tailed noisy targets (log-normal, like few-path
+    estimates of L_i): the log loss settles on the geometric mean of 1 + target, which
+    lies well below the mean; the Gamma deviance on the mean itself."""
+    target = torch.exp(torch.randn(20_000, generator=torch.Generator().manual_seed(0)) * 1.5)
+    output = torch.zeros(1, requires_grad=True)
+    optimizer = torch.optim.Adam([output], lr=0.05)
+    for _ in range(600):
+        optimizer.zero_grad()
+        loss(output.expand_as(target), target).backward()
+        optimizer.step()
+    fitted = float(torch.expm1(output))
+    mean = float(target.mean())
+    geometric = float(torch.expm1(torch.log1p(target).mean()))
+    assert geometric < 0.8 * mean
+    assert fitted == pytest.approx(geometric if expected == "geometric" else mean, rel=0.01)
 
 
 def test_levels_feed_progressively_from_coarse_to_fine():

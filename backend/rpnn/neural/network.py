@@ -93,3 +93,16 @@ class RadiancePredictor(nn.Module):
 def log_loss(output: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Mean of (output - log(1 + target))^2, output being the network's log(1 + L_i)."""
     return torch.mean((output - torch.log1p(target)) ** 2)
+
+
+def gamma_deviance(output: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean Gamma deviance of 1 + L_i, output being the network's log(1 + L_i). Its
+    minimiser is the mean of 1 + target; the log loss's is the geometric mean, which lies
+    below the mean on heavy-tailed path-traced targets. Near the optimum it is half the log loss."""
+    log_ratio = torch.log1p(target) - output
+    return torch.mean(torch.exp(log_ratio) - 1.0 - log_ratio)
+
+
+# The training objectives `rpnn train --loss` offers, and the factor from the log loss's
+# noise floor (delta method) to theirs.
+LOSSES = {"log": (log_loss, 1.0), "gamma": (gamma_deviance, 0.5)}

@@ -1,7 +1,7 @@
-"""`rpnn train`: Adam on the log loss over datagen shards, a cosine learning-rate decay;
-resumable from atomic per-epoch checkpoints; safetensors only. The validation loss is
-printed beside its noise floor, the loss exact L_i would get on the noisy targets
-(docs/rpnn.md, "Network and training").
+"""`rpnn train`: Adam on the log loss or the Gamma deviance over datagen shards, a cosine
+learning-rate decay; resumable from atomic per-epoch checkpoints; safetensors only. The
+validation loss is printed beside its noise floor, the loss exact L_i would get on the noisy
+targets, and beside the mean prediction over the mean target (docs/rpnn.md, "Network and training").
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -23,7 +24,7 @@ from .datagen import load_shards
 from .descriptor import DescriptorConfig
 from ..errors import RpnnError
 from .model_io import ModelFile, save_model
-from .network import CONDITIONED, GAMMA_ONLY, NetworkConfig, RadiancePredictor, log_loss
+from .network import CONDITIONED, GAMMA_ONLY, LOSSES, NetworkConfig, RadiancePredictor
 from .ood import DescriptorDistribution, fit_distribution
 
 
@@ -104,19 +105,25 @@ def learning_rate(step: int, total_steps: int, initial: float, final: float) -> 
     return final + 0.5 * (initial - final) * (1.0 + math.cos(math.pi * progress))
 
 
-def _evaluate(network: RadiancePredictor, samples: Samples, batch: int, device: torch.device) -> float:
+def _evaluate(network: RadiancePredictor, samples: Samples, batch: int, device: torch.device,
+              loss: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]) -> tuple[float, float]:
+    """The mean loss over `samples` and the sum of predictions over the sum of targets
+    (a loss can be small and still bias every pixel: this ratio shows it)."""
     network.eval()
-    total = 0.0
+    total = predicted = observed = 0.0
     with torch.no_grad():
         for start in range(0, len(samples), batch):
             index = torch.arange(start, min(start + batch, len(samples)))
             arguments, target = samples.batch(index, device)
-            total += float(log_loss(network(*arguments), target)) * len(index)
+            output = network(*arguments)
+            total += float(loss(output, target)) * len(index)
+            predicted += float(torch.expm1(output).clamp_min(0.0).double().sum())
+            observed += float(target.double().sum())
     network.train()
-    return total / len(samples)
+    return total / len(samples), predicted / observed
 
 
-def plot_loss(history: list[dict], floor: float, path: Path) -> None:
+def plot_loss(history: list[dict], floor: float, path: Path, loss_name: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -128,7 +135,7 @@ def plot_loss(history: list[dict], floor: float, path: Path) -> None:
     ax.semilogy(epochs, [h["validation_loss"] for h in history], label="validation")
     ax.axhline(floor, color="gray", linestyle="--", label="validation noise floor")
     ax.set_xlabel("epoch")
-    ax.set_ylabel("log loss")
+    ax.set_ylabel(f"{loss_name} loss")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
@@ -165,7 +172,8 @@ def _save_final(out: Path, network: RadiancePredictor, args: argparse.Namespace,
               "sky": "not trained on: a sky's multiply scattered light is predicted as sampled directional lights "
                      "(docs/sky.md)"}
     info = {"training_samples": samples, "validation_samples": validation_samples, "epoch": record["epoch"],
-            "training_seconds": record["seconds"], "validation_loss": record["validation_loss"],
+            "training_seconds": record["seconds"], "loss": args.loss, "validation_loss": record["validation_loss"],
+            "validation_mean_ratio": record["validation_mean_ratio"],
             "validation_noise_floor": floor, "settings": settings, "datagen": datagen,
             "command": "rpnn " + " ".join(sys.argv[1:]), "ood": ood[1]}
     save_model(out / "model.safetensors",
@@ -232,7 +240,8 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
     # The epoch count shapes the learning-rate curve, so a resumed run must keep it.
     settings = {"levels": args.levels, "width": args.width, "batch": args.batch, "epochs": args.epochs,
                 "learning_rate": args.learning_rate, "final_learning_rate": args.final_learning_rate,
-                "seed": args.seed, "data": str(args.data), "validation": str(args.validation)}
+                "seed": args.seed, "loss": args.loss, "data": str(args.data), "validation": str(args.validation)}
+    loss_function, floor_factor = LOSSES[args.loss]
     torch.manual_seed(args.seed)
     network = RadiancePredictor(NetworkConfig(args.levels, args.width, data.inputs)).to(processes.device)
     optimizer = torch.optim.Adam(network.parameters(), lr=args.learning_rate)
@@ -240,7 +249,8 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
     history: list[dict] = []
     if checkpoint.exists():
         saved = json.loads(checkpoint.read_text())
-        if {"seed": 0, **saved["settings"]} != settings:  # checkpoints from before --seed used seed 0
+        # checkpoints from before --seed and --loss used seed 0 and the log loss
+        if {"seed": 0, "loss": "log", **saved["settings"]} != settings:
             raise RpnnError(f"'{out}' holds a checkpoint trained with other settings: {saved['settings']}",
                             "resume with the same settings, or train into a new folder")
         tensors = load_file(str(out / "checkpoint.safetensors"))
@@ -251,12 +261,12 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
         say(f"resuming after epoch {history[-1]['epoch'] if history else 0}", flush=True)
     processes.check_same(len(history), f"the processes found different checkpoints in '{out}'",
                          "give every process the same output folder (shared storage)")
-    floor = noise_floor(validation.flat("target"), validation.flat("half_width"))
+    floor = floor_factor * noise_floor(validation.flat("target"), validation.flat("half_width"))
     ood = fit_ood(data.data, validation.data) if processes.leader else None
     n = len(data)
     say(f"{n} training and {len(validation)} validation samples (inputs {', '.join(data.inputs)}); network "
         f"{args.levels} levels x {args.width} wide, {sum(p.numel() for p in network.parameters())} weights; "
-        f"validation noise floor {floor:.4g}", flush=True)
+        f"{args.loss} loss, validation noise floor {floor:.4g}", flush=True)
     started = time.perf_counter()
     elapsed_before = history[-1]["seconds"] if history else 0.0
     steps_per_epoch = math.ceil(n / args.batch)
@@ -272,16 +282,17 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
             optimizer.zero_grad(set_to_none=True)
             if len(batch):
                 arguments, target = data.batch(batch, processes.device)
-                loss = log_loss(network(*arguments), target)
+                loss = loss_function(network(*arguments), target)
                 loss.backward()
                 running += float(loss.detach()) * len(batch)
             processes.sum_gradients(network, len(batch) / len(whole))
             optimizer.step()
         running = processes.total(running)
         seconds = elapsed_before + time.perf_counter() - started
-        record = {"epoch": epoch, "train_loss": running / n,
-                  "validation_loss": _evaluate(network, validation, 4 * args.batch, processes.device),
-                  "seconds": seconds}
+        validation_loss, mean_ratio = _evaluate(network, validation, 4 * args.batch, processes.device,
+                                                loss_function)
+        record = {"epoch": epoch, "train_loss": running / n, "validation_loss": validation_loss,
+                  "validation_mean_ratio": mean_ratio, "seconds": seconds}
         history.append(record)
         best = min(history, key=lambda h: h["validation_loss"])
         if processes.leader:
@@ -293,13 +304,13 @@ def _train(args: argparse.Namespace, processes: Processes) -> None:
             if best is record:  # keep the model of the best validation loss, not the last (overfitted) one
                 _save_final(out, network, args, datagen, settings, record, n, len(validation), floor, ood)
         say(f"epoch {epoch:4d}  train {record['train_loss']:.5g}  validation {record['validation_loss']:.5g}  "
-            f"({seconds / 60:.1f} min){'  *best' if best is record else ''}", flush=True)
+            f"mean ratio {mean_ratio:.4f}  ({seconds / 60:.1f} min){'  *best' if best is record else ''}", flush=True)
         if processes.leader_says(args.minutes is not None and (time.perf_counter() - started) / 60 >= args.minutes):
             say(f"stopping after {args.minutes} minutes; run again to resume", flush=True)
             break
     if not processes.leader:
         return
     best = min(history, key=lambda h: h["validation_loss"])
-    plot_loss(history, floor, out / "loss.png")
+    plot_loss(history, floor, out / "loss.png", args.loss)
     print(json.dumps({"model": str(out / "model.safetensors"), "validation_loss": best["validation_loss"],
                       "noise_floor": floor}), flush=True)
