@@ -21,31 +21,33 @@ from .process import tune_for_rendering, use_kernel_cache_of_these_sources
 from .scene.schema import MAX_COUNT, MAX_SEED  # the scene file's ranges hold for the options too
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if not 1 <= value <= MAX_COUNT:
-        raise argparse.ArgumentTypeError(f"must be from 1 to {MAX_COUNT}, got {value}")
-    return value
+def _int_from(low: int, high: int, high_text: str = ""):
+    """An argparse type: an integer from `low` to `high` (printed as `high_text` if given)."""
+    def parse(text: str) -> int:
+        value = int(text)
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be from {low} to {high_text or high}, got {value}")
+        return value
+    parse.__name__ = "integer"  # argparse's "invalid integer value: 'x'"
+    return parse
 
 
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if not 0 <= value <= MAX_COUNT:
-        raise argparse.ArgumentTypeError(f"must be from 0 to {MAX_COUNT}, got {value}")
-    return value
-
-
-def _seed(text: str) -> int:
-    value = int(text)
-    if not 0 <= value <= MAX_SEED:
-        raise argparse.ArgumentTypeError(f"must be from 0 to 2^63 - 1, got {value}")
-    return value
+_positive_int = _int_from(1, MAX_COUNT)
+_non_negative_int = _int_from(0, MAX_COUNT)
+_seed = _int_from(0, MAX_SEED, "2^63 - 1")
 
 
 def _positive_float(text: str) -> float:
     value = float(text)
     if not math.isfinite(value) or value <= 0.0:
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _positive_or_inf(text: str) -> float:
+    value = float(text)
+    if math.isnan(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0 or inf, got {text}")
     return value
 
 
@@ -280,6 +282,10 @@ def _parser() -> argparse.ArgumentParser:
     chart.add_argument("--cycles-ladder", default="1,4,16,64,256,1024", help="Cycles samples per pixel")
     chart.add_argument("--rpnn-ladder", default="1,2,4,8,16,32,64,128", help="RPNN samples per pixel")
     chart.add_argument("--no-cycles", action="store_true", help="leave Cycles out (no bpy / Blender available)")
+    chart.add_argument("--cycles-voxel-thickness", type=_positive_or_inf, default=None, metavar="MFP",
+                       help="refine Cycles' copy of a grid until its densest voxel is at most MFP mean free paths "
+                            "across (Cycles reads thicker voxels brighter; inf: off; default: "
+                            "rpnn.cycles.fine_grid.CYCLES_VOXEL_THICKNESS, 3)")
     chart.add_argument("--resummarize", action="store_true",
                        help="only recompute the summary, tables and charts from OUT/chart.csv (no rendering)")
     chart.add_argument("--threads", type=_positive_int, default=os.cpu_count() or 1)

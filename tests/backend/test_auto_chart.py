@@ -28,6 +28,21 @@ def test_auto_is_timed_against_the_fastest_other_method_at_its_flip():
     assert result["Auto + OIDN"]["rungs"][0]["best"] is None and result["Auto + OIDN"]["within_tolerance"]
 
 
+def test_a_flat_first_segment_is_not_extrapolated_below_one_sample():
+    # The RPNN's FLIP falls slowly from its first rung: extrapolating back to Auto + OIDN's
+    # worse FLIP along it would give 1.29 s x (0.091 / 0.0585)^-8.5, about 0.03 s.
+    rows = (_rows("RPNN x", [1.29, 5.35], [0.0585, 0.0496])
+            + _rows("Auto + OIDN", [1.87], [0.091], chosen="rpnn x", chosen_samples=1))
+    rung = auto_against_best(rows, "s")["Auto + OIDN"]["rungs"][0]
+    assert rung["best_seconds"] == pytest.approx(1.29)  # the RPNN's 1-spp render: no render is shorter
+    assert rung["ratio"] == pytest.approx(1.87 / 1.29)
+    # A ladder from 4 spp may be extrapolated back, but to no less than one sample's time.
+    rows = _rows("Auto", [4.0], [0.3], chosen="path_trace", chosen_samples=4) + [
+        {"scene": "s", "label": "path tracer", "spp": spp, "seconds": t, "flip": f}
+        for spp, t, f in ((4, 4.0, 0.1), (16, 16.0, 0.09))]
+    assert auto_against_best(rows, "s")["Auto"]["rungs"][0]["best_seconds"] == pytest.approx(1.0)
+
+
 def test_every_method_is_timed_to_the_flip_of_cycles_oidn_at_16_spp():
     cycles = [{"scene": "s", "label": "Cycles + OIDN", "spp": spp, "seconds": t, "flip": f}
               for spp, t, f in ((4, 3.0, 0.05), (16, 5.0, 0.03))]

@@ -2,6 +2,9 @@
 no output written (an earlier good output survives)."""
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -148,3 +151,12 @@ def test_rpnn_refuses_a_scene_outside_the_models_domain(tmp_path, good, capsys):
     scene = with_value(with_value(good, ["render", "method"], "rpnn"), ["volumes", 0, "phase", "g"], 0.97)
     err = _run(tmp_path, scene, capsys)
     assert "trained for Henyey-Greenstein" in err and "--method path_trace" in err
+
+
+def test_the_blender_clouds_measurement_refuses_an_unknown_cloud_or_world(tmp_path):
+    script = Path(__file__).parents[2] / "samples" / "measure_blender_clouds.py"
+    for option, name in (("--clouds", "cumulus,cirrus"), ("--worlds", "red")):
+        proc = subprocess.run([sys.executable, str(script), option, name, "--out", str(tmp_path / "out")],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and f"unknown {option[2:-1]} {name.split(',')[-1]}: choose from" in proc.stderr
+        assert not (tmp_path / "out").exists()

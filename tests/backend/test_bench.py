@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from rpnn.bench.chart import BUNDLED, _speedup, scene_entry, summary_table
+from rpnn.bench.chart import BUNDLED, _speedup, grid_digest, scene_entry, summary_table, sweep_scenes
 from rpnn.bench.common import cached_reference, converged_rung, reference_noise
 from rpnn.bench.rpnn import converged_reference, flip_noise_free, halo_brightness, reference_noise_flip, summarize
 from rpnn.bench.flicker import frame_scene, temporal_noise
@@ -22,7 +22,7 @@ from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.tracing.image import DELTA_TRACKED, FORCED
 from rpnn.volume.procedural import CloudShape, cumulus
-from rpnn.volume.vdb import read_float_grid
+from rpnn.volume.vdb import read_float_grid, write_float_grid
 from scenes import box_matrix, perspective_camera, scene_dict, write_grid, write_scene
 
 
@@ -49,7 +49,8 @@ def test_chart_end_to_end(tmp_path, capsys):
     out = tmp_path / "chart"
     args = ["bench", "chart", "--scenes", str(BUNDLED / "medium.json"), "--resolution", "12",
             "--reference-samples", "64", "--pt-ladder", "1,4", "--cycles-ladder", "1,2", "--rpnn-ladder", "1,2",
-            "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--threads", "2", "--out", str(out)]
+            "--models", str(MODELS / "rpnn-k5-w64.safetensors"), "--threads", "2", "--out", str(out),
+            "--cycles-voxel-thickness", "0.5"]  # the cloud has 0.78: Cycles gets its grid refined 2x
     assert main(args) == 0
     with open(out / "chart.csv") as f:
         rows = list(csv.DictReader(f))
@@ -59,6 +60,7 @@ def test_chart_end_to_end(tmp_path, capsys):
     assert all(float(r["relmse"]) > 0 and 0 < float(r["flip"]) < 1 for r in rows)
     summary = json.loads((out / "chart.json").read_text())["scenes"][0]
     assert summary["default_model"] == "rpnn-k5-w64"
+    assert summary["cycles_grid_refinement"] == [2] and 0.3 < summary["cycles_voxel_thickness"][0] <= 0.5
     for metric in ("relmse", "flip"):
         entry = summary[metric]
         assert entry["spp"] in (1, 2) and entry["rpnn"] > 0
@@ -72,7 +74,7 @@ def test_chart_end_to_end(tmp_path, capsys):
     assert main(["bench", "chart", "--resummarize", "--out", str(out)]) == 0
     assert (out / "chart.md").read_text() == table  # the summary follows from chart.csv alone
     assert (out / "medium.png").read_bytes()[:4] == b"\x89PNG" and (out / "chart.png").read_bytes()[:4] == b"\x89PNG"
-    assert "| medium |" in (out / "chart.md").read_text()
+    assert "| medium |" in (out / "chart.md").read_text() and "- medium: refined 2x" in table
     # The converged reference is cached by scene and sample count.
     reference = next(out.glob("medium_reference_*.exr"))
     stamp = reference.stat().st_mtime_ns
@@ -436,3 +438,20 @@ def test_flip_exposures_from_the_clouds_pixels_ignore_the_black_sky():
     darker = reference * np.where(blob, 0.8, 1.0)[..., None].astype(np.float32)
     assert hdr_flip(darker, reference, exposures=exposures) > 0.01
     assert hdr_flip(darker, reference, mask=blob, exposures=exposures) > 0.04
+
+
+def test_a_grid_written_again_keeps_its_reference_key(tmp_path):
+    """The sweep writes its VDBs afresh each run, and OpenVDB puts a new UUID in every
+    file: the reference key hashes the grid, so a rerun finds the kept reference."""
+    first, second = tmp_path / "a", tmp_path / "b"
+    first.mkdir(), second.mkdir()
+    digests = []
+    for folder in (first, second):
+        data = json.loads(sweep_scenes(folder, 8)[0].read_text())
+        path = data["volumes"][0]["vdb"]
+        digests.append(grid_digest(path, "density"))
+    assert (first / "validation_cumulus_0.vdb").read_bytes() != (second / "validation_cumulus_0.vdb").read_bytes()
+    assert digests[0] == digests[1]
+    grid = read_float_grid(first / "validation_cumulus_0.vdb", "density")
+    write_float_grid(tmp_path / "other.vdb", "density", grid.values * 1.01, index_min=grid.index_min)
+    assert grid_digest(tmp_path / "other.vdb", "density") != digests[0]

@@ -12,7 +12,7 @@ from rpnn.scene.build import build_render_scene
 from rpnn.scene.format import load_scene_file
 from rpnn.neural.kernels import scatter_onward
 from rpnn.tracing.integrator import sample_collision, total_transmittance
-from rpnn.volume.grid import trilinear
+from rpnn.volume.grid import refine_trilinear, trilinear
 from scenes import box_matrix, orthographic_camera_down, scene_dict, write_grid, write_scene
 
 
@@ -199,3 +199,37 @@ def test_scatter_onward_stratifies_the_first_bounce_over_a_pixels_samples(tmp_pa
     for cosines in (stratified, independent):
         assert cosines.mean() == pytest.approx(g, abs=0.01)
     assert stratified.mean(axis=0).var() < 0.5 * independent.mean(axis=0).var()  # measured: 0.26x
+
+
+def test_a_dense_cloud_renders_the_same_on_a_grid_of_half_the_voxel_size(tmp_path):
+    # Cycles renders a dense cloud of coarse voxels brighter than its 2x refined grid
+    # (docs/benchmarks.md, "Dense clouds of coarse voxels"); the trilinear field
+    # is the same, so our tracer must not change: a voxel-size-dependent majorant, stencil
+    # or centre convention would. A full coarse voxel is 9 mean free paths thick.
+    axis = np.linspace(-1.0, 1.0, 10)
+    x, y, z = np.meshgrid(axis, axis, axis, indexing="ij")
+    coarse = np.clip(1.8 * (0.9 - np.sqrt(x * x + 1.5 * y * y + 3.0 * z * z)), 0.0, 1.0).astype(np.float32)
+    h, lo = 0.2, -0.9  # voxel centres of the coarse grid from -0.9 to 0.9
+    grids = {"coarse": (coarse, h), "fine": (refine_trilinear(coarse), h / 2)}
+    sun = {"direction": [0.3, 0.5, -0.81], "irradiance": [3.0, 3.0, 3.0], "angle": 0.0}
+    means, alphas = {}, {}
+    for name, (values, voxel) in grids.items():
+        vdb = write_grid(tmp_path, values, f"{name}.vdb")
+        matrix = [[voxel, 0, 0, lo], [0, voxel, 0, lo], [0, 0, voxel, lo], [0, 0, 0, 1]]
+        data = scene_dict(str(vdb), matrix, density=45.0, albedo=(0.95, 0.95, 0.95), suns=[sun],
+                          phase={"type": "henyey_greenstein", "g": 0.6}, samples=64, max_bounces=256,
+                          camera=orthographic_camera_down((0.0, 0.0, 3.0), 2.0, (12, 12)))
+        scene = build_render_scene(load_scene_file(write_scene(tmp_path, data, f"{name}.json")))
+        rgba = render_path_traced(scene, 8192, 5, 256).rgba
+        means[name], alphas[name] = rgba[..., :3].mean(), rgba[..., 3]
+    assert means["fine"] == pytest.approx(means["coarse"], rel=0.02)  # each mean has about 0.5% noise
+    assert alphas["fine"].mean() == pytest.approx(alphas["coarse"].mean(), abs=0.01)  # the same silhouette
+
+
+def test_refining_a_grid_keeps_its_trilinear_field():
+    values = np.random.default_rng(4).uniform(0.0, 1.0, (5, 4, 6)).astype(np.float32)
+    fine = refine_trilinear(values)
+    assert fine.shape == (9, 7, 11)
+    q = torch.from_numpy(np.random.default_rng(5).uniform(0.0, 1.0, (200, 3)) * np.array([4, 3, 5]))
+    np.testing.assert_allclose(trilinear(torch.from_numpy(fine), 2.0 * q).numpy(),
+                               trilinear(torch.from_numpy(values), q).numpy(), rtol=1e-5, atol=1e-6)

@@ -4,6 +4,9 @@ tracer agrees in mean and per pixel within the renderers' own noise."""
 import numpy as np
 import pytest
 
+from rpnn.bench.chart import CYCLES_MAX_BOUNCES
+from rpnn.bench.generalization import case_scene
+from rpnn.cycles.fine_grid import refined_for_cycles
 from rpnn.cycles.runner import render_with_cycles
 from rpnn.image_io import read_exr
 from rpnn.render import render_path_traced
@@ -87,3 +90,26 @@ def test_cycles_and_path_tracer_agree(tmp_path, name):
     assert covered.mean() > 0.2
     sky = float(np.mean(SCENES[name]["sky"]))
     assert abs(float(ours[0][covered][:, :3].mean()) - sky) > 0.1 * sky
+
+
+def test_cycles_agrees_on_dense_coarse_voxels_once_its_copy_is_refined(tmp_path):
+    """Cycles reads optically thick voxels brighter than their trilinear field
+    (docs/cycles-reference.md); the benchmarks hand it the same field on finer voxels.
+    The 512² chart's held-out cloud (300 mean free paths), white, g 0.857, at 48²."""
+    data = case_scene(0, tmp_path, 48, 1.0, {"type": "henyey_greenstein", "g": 0.857}, 300.0)
+    data["render"]["max_bounces"] = CYCLES_MAX_BOUNCES  # Cycles cuts paths there
+    scene_file = load_scene_file(write_scene(tmp_path, data))
+    grids = refined_for_cycles(scene_file, tmp_path / "fine")
+    assert grids.refinements == [2]  # 10.9 -> 2.7 mean free paths across the densest voxel
+    scene = build_render_scene(scene_file)
+    ours = np.mean([render_path_traced(scene, 128, seed, CYCLES_MAX_BOUNCES).rgba[..., :3].mean() for seed in (1, 2)])
+    ratio = {}
+    for label, scene_for_cycles in (("coarse", scene_file), ("refined", grids.scene)):
+        means = []
+        for seed in (1, 2):  # two seeds: a white cloud's Cycles mean at this size varies by a few percent
+            render_with_cycles(scene_for_cycles, tmp_path / f"{label}.exr", 128, CYCLES_MAX_BOUNCES, threads=2,
+                               seed=seed)
+            means.append(read_exr(tmp_path / f"{label}.exr")[..., :3].mean())
+        ratio[label] = ours / np.mean(means)
+    # Measured: 0.89 on the original grid (the bias this works around), 0.998 refined.
+    assert ratio["coarse"] < 0.93 and abs(ratio["refined"] - 1.0) < 0.05, ratio

@@ -30,6 +30,7 @@ import numpy as np
 from ..auto import AutoChoice, choose
 from ..process import set_threads
 from ..compare import hdr_flip, relmse
+from ..cycles.fine_grid import CYCLES_VOXEL_THICKNESS, refined_for_cycles
 from ..cycles.runner import render_with_cycles
 from ..denoise import albedo_guide, denoise_rgba, scene_albedo
 from ..errors import RpnnError
@@ -41,6 +42,7 @@ from ..neural.domain import check_domain, cloud_size_mfp
 from ..neural.renderer import render_rpnn
 from ..scene.build import RenderScene, build_render_scene
 from ..scene.format import SceneFile, load_scene_file
+from ..volume.vdb import read_float_grid
 from .common import cached_reference, converged_rung, error_without_reference_noise, reference_noise, scene_copy
 from .rpnn import validation_scene
 
@@ -103,13 +105,24 @@ def truncation_bias(scene_file: SceneFile, samples: int, limit: int) -> float:
     return float((full - short) / max(full, 1e-12))
 
 
+def grid_digest(path: Path, grid_name: str) -> str:
+    """A hash of a VDB grid's voxels, placement and transform: what the image depends on.
+    Not the file's bytes: OpenVDB writes a fresh UUID into every file, so a grid written
+    again (the sweep's, each run) would never find its kept reference."""
+    grid = read_float_grid(path, grid_name)
+    digest = hashlib.sha256(np.ascontiguousarray(grid.values, dtype=np.float32).tobytes())
+    digest.update(np.asarray(grid.index_min, dtype=np.int64).tobytes())
+    digest.update(np.asarray(grid.index_to_file, dtype=np.float64).tobytes())
+    return digest.hexdigest()
+
+
 def _reference(scene_file: SceneFile, samples: int, out: Path, name: str) -> tuple[np.ndarray, float | None]:
     """The converged reference, kept in OUT and reused (or continued to more samples)
     while the scene, its VDB contents and the bounce limit stay the same."""
     data = json.loads(scene_file.path.read_text())
     data.pop("render", None)
     for volume in data["volumes"]:  # the grid's contents, not where this checkout keeps it
-        volume["vdb"] = hashlib.sha256(Path(volume["vdb"]).read_bytes()).hexdigest()
+        volume["vdb"] = grid_digest(Path(volume["vdb"]), volume.get("grid", "density"))
     max_bounces = scene_file.render.max_bounces
     return cached_reference(
         [data, REFERENCE_SEED, max_bounces], samples,
@@ -135,11 +148,8 @@ def _plot(rows: list[dict], scene: str, title: str, path: Path) -> None:
         ax.set_xlabel("seconds (2 CPU threads)")
         ax.set_ylabel(f"{name} vs converged reference")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    _save_with_legend(fig, axes[0], path)
 
 
 def _plot_overview(rows: list[dict], scenes: list[str], path: Path) -> None:
@@ -164,10 +174,18 @@ def _plot_overview(rows: list[dict], scenes: list[str], path: Path) -> None:
         ax.set_ylabel("relMSE", fontsize=8)
     for ax in list(axes.flat)[len(scenes):]:
         ax.axis("off")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
-    fig.savefig(path)
+    _save_with_legend(fig, axes.flat[0], path)
+
+
+def _save_with_legend(fig, ax, path: Path) -> None:
+    """The figure with `ax`'s legend right of the plots, where it hides no curve; the
+    saved box grows to hold it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7, frameon=False)
+    fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
 
 
@@ -185,7 +203,7 @@ def _speedup(rpnn_row: dict, rows: list[dict], metric: str) -> dict:
     errors = np.array([r[metric] for r in rows])
     target = rpnn_row[metric]
     if target >= errors.min():
-        return {"value": _first_time_at(target, times, errors) / rpnn_row["seconds"], "kind": "interpolated"}
+        return {"value": _first_time_at(target, rows, metric) / rpnn_row["seconds"], "kind": "interpolated"}
     if metric == "flip":
         return {"value": float(times.max()) / rpnn_row["seconds"], "kind": "at least"}
     slope = math.log(errors[-1] / errors[-2]) / math.log(times[-1] / times[-2])
@@ -195,20 +213,27 @@ def _speedup(rpnn_row: dict, rows: list[dict], metric: str) -> dict:
     return {"value": seconds / rpnn_row["seconds"], "kind": "extrapolated"}
 
 
-def _first_time_at(target: float, times: np.ndarray, errors: np.ndarray) -> float:
-    """When a ladder (rungs in time order) first reaches `target`, at least its lowest error:
+def _first_time_at(target: float, ladder: list[dict], metric: str) -> float:
+    """When a ladder (its rows) first reaches `target` in `metric`, at least its lowest error:
     log-log interpolation into the first rung at or below it. A denoised ladder's error
     need not fall monotonically, so this takes the first crossing rather than sorting by
-    error. Above the first rung's error: extrapolated back along a falling first segment."""
-    order = np.argsort(times)
-    times, errors = times[order], errors[order]
+    error. Above the first rung's error: extrapolated back along a falling first segment,
+    but to no less than one sample's share of the first rung's time (no render takes fewer
+    than one sample; a flat first segment would extrapolate to almost nothing)."""
+    ladder = sorted(ladder, key=lambda r: r["seconds"])
+    times = np.array([r["seconds"] for r in ladder])
+    errors = np.array([r[metric] for r in ladder])
     i = int(np.argmax(errors <= target))
     if i == 0:
         if len(errors) < 2 or errors[1] >= errors[0]:
             return float(times[0])
         i = 1
     slope = math.log(times[i] / times[i - 1]) / math.log(errors[i] / errors[i - 1])
-    return float(times[i - 1] * math.exp(slope * math.log(target / errors[i - 1])))
+    seconds = float(times[i - 1] * math.exp(slope * math.log(target / errors[i - 1])))
+    if target <= errors[0]:
+        return seconds
+    first_samples = ladder[0].get("chosen_samples") or ladder[0]["spp"]  # Auto's: what its choice rendered
+    return max(seconds, float(times[0] / first_samples))
 
 
 def bench_chart(args: argparse.Namespace) -> None:
@@ -260,10 +285,18 @@ def bench_chart(args: argparse.Namespace) -> None:
                 record("path tracer", "path_trace", spp, result.seconds, result.rgba)
                 image, seconds = denoised(result.rgba, scene_file)
                 record("path tracer + OIDN", "path_trace", spp, result.seconds + seconds, image)
+            cycles_grids = None
+            if not args.no_cycles:
+                cycles_grids = refined_for_cycles(scene_file, Path(tmp) / f"{name}_cycles",
+                                                  args.cycles_voxel_thickness or CYCLES_VOXEL_THICKNESS)
+                print(f"  Cycles: grids refined {', '.join(f'{2 ** n}x' for n in cycles_grids.refinements)}, densest "
+                      f"voxel {', '.join(f'{t:.3g}' for t in cycles_grids.thickness)} mean free paths", flush=True)
+                for warning in cycles_grids.warnings:
+                    print(f"  warning: {warning}", flush=True)
             for label, variant in CYCLES_VARIANTS.items():
-                for spp in [] if args.no_cycles else cycles_ladder:
-                    seconds, image = cycles_rung(scene_file, Path(tmp) / f"{name}_cycles.exr", spp, args.threads,
-                                                 **variant)
+                for spp in [] if cycles_grids is None else cycles_ladder:
+                    seconds, image = cycles_rung(cycles_grids.scene, Path(tmp) / f"{name}_cycles.exr", spp,
+                                                 args.threads, **variant)
                     record(label, "cycles", spp, seconds, image)
             default = select_model(cloud_size_mfp(scene)).stem if args.models is None else model_paths[0].stem
             series = [(f"RPNN {stem}", stem, 4) for stem in models]
@@ -288,6 +321,7 @@ def bench_chart(args: argparse.Namespace) -> None:
                 if stem == default and fallback_paths:
                     write_png(out / f"{name}_rpnn.png", to_srgb8(result.rgba[..., :3]))
                     write_exr(out / f"{name}_rpnn.exr", result.rgba, {"fallback": result.fallback})
+            choose(scene_file, scene, pt_ladder[0], max_bounces)  # warm up: the pilot's kernels and model load
             for spp in pt_ladder:
                 seconds, image, choice = auto_rung(scene_file, scene, spp, max_bounces, models)
                 chosen = {"chosen": choice.chosen.method if choice.chosen.model is None
@@ -298,6 +332,10 @@ def bench_chart(args: argparse.Namespace) -> None:
             _plot(rows, name, title, out / f"{name}.png")
             facts = {"title": title, "warnings": warnings, "reference_seconds": reference_seconds,
                      "pixels": scene_file.camera.width * scene_file.camera.height, "max_bounces": max_bounces}
+            if cycles_grids is not None:
+                facts["cycles_grid_refinement"] = [2 ** n for n in cycles_grids.refinements]
+                facts["cycles_voxel_thickness"] = cycles_grids.thickness
+                facts["warnings"] = warnings + cycles_grids.warnings
             if scene_path.stem.startswith("sweep_"):
                 spp = min(64, args.reference_samples)
                 # Paths cut at N / 10 carry more than those cut at N: a bound on the reference's bias.
@@ -341,7 +379,7 @@ def auto_against_best(rows: list[dict], scene: str) -> dict:
                 flips = np.array([x["flip"] for x in series])
                 if len(series) < 2 or flips.min() > r["flip"]:
                     continue
-                seconds = _first_time_at(r["flip"], np.array([x["seconds"] for x in series]), flips)
+                seconds = _first_time_at(r["flip"], series, "flip")
                 if seconds < best_seconds:
                     best, best_seconds = other, seconds
             rungs.append({"spp": r["spp"], "chosen": r.get("chosen"), "chosen_samples": r.get("chosen_samples"),
@@ -372,7 +410,7 @@ def at_artist_baseline(rows: list[dict], scene: str) -> dict | None:
     for other, series in methods.items():
         flips = np.array([x["flip"] for x in series])
         seconds = None if len(series) < 2 or flips.min() > base["flip"] else \
-            _first_time_at(base["flip"], np.array([x["seconds"] for x in series]), flips)
+            _first_time_at(base["flip"], series, "flip")
         reached[other] = {"seconds": seconds, "speedup": None if seconds is None else base["seconds"] / seconds}
     return {"baseline": f"{label} {spp} spp", "flip": base["flip"], "seconds": base["seconds"], "methods": reached}
 
@@ -414,12 +452,13 @@ def resummarize(out: Path) -> None:
     try:
         with open(out / "chart.csv", newline="") as f:
             rows = [{k: (float(v) if k in ("seconds", "relmse", "flip", "fallback_fraction") and v != "" else
-                         int(v) if k == "spp" else v) for k, v in r.items()} for r in csv.DictReader(f)]
+                         int(v) if k == "spp" or (k == "chosen_samples" and v != "") else v)
+                     for k, v in r.items()} for r in csv.DictReader(f)]
         summary = json.loads((out / "chart.json").read_text())
     except FileNotFoundError as exc:
         raise RpnnError(f"{exc.filename} is missing", "run rpnn bench chart into that folder first") from exc
     keep = ("title", "warnings", "reference_seconds", "pixels", "max_bounces", "truncation_bias_bound",
-            "cycles_truncation_bias")
+            "cycles_truncation_bias", "cycles_grid_refinement", "cycles_voxel_thickness")
     summary["scenes"] = [scene_entry(rows, s["scene"], s["default_model"], summary["reference_samples"],
                                      {k: s[k] for k in keep if k in s}) for s in summary["scenes"]]
     write_results(out, rows, summary)
@@ -495,7 +534,7 @@ def summary_table(summary: dict) -> str:
         if speedup is None or speedup["value"] is None:
             return "—" if speedup is None else "n/r"
         value = speedup["value"]
-        text = f"{value:.0f}×" if value >= 10 else f"{value:.1f}×"
+        text = f"{value:.0f}×" if value >= 10 else f"{value:.1f}×" if value >= 0.1 else f"{value:.1g}×"
         kind = "at least" if lower_bound and speedup["kind"] in ("interpolated", "extrapolated") else speedup["kind"]
         return {"interpolated": text, "extrapolated": "~" + text, "at least": "≥ " + text}[kind]
 
@@ -587,6 +626,14 @@ def ratio_table(summary: dict, ratio) -> list[str]:
                 lines.append(f"| {s['scene']} | {subject} | {'relMSE' if metric.startswith('relmse') else 'FLIP'} "
                              f"| {t['error']:.4g} ({t['spp']}, {t['seconds']:.2f} s) | "
                              + " | ".join(ratio(t["vs"].get(b)) for b in baselines) + f" | {frame or '—'} |")
+    refined = [s for s in summary["scenes"] if "cycles_grid_refinement" in s]
+    if refined:
+        lines += ["", "Cycles renders each scene's grids refined (the same trilinear field on smaller voxels; it "
+                  "reads optically thick voxels brighter, docs/cycles-reference.md), our renderers the original:",
+                  ""]
+        lines += [f"- {s['scene']}: refined {', '.join(f'{n}x' for n in s['cycles_grid_refinement'])}, densest "
+                  f"voxel {', '.join(f'{t:.3g}' for t in s['cycles_voxel_thickness'])} mean free paths"
+                  for s in refined]
     sweep = [s for s in summary["scenes"] if "truncation_bias_bound" in s]
     if sweep:
         lines += ["", "Optical-depth sweep (albedo 1.0): the references' bounce limit and the bias it leaves "

@@ -191,6 +191,13 @@ def build(scene_file: dict, samples: int, seed: int, max_bounces: int, threads: 
         _add_sun(scene, sun, i)
     _set_world(scene, source.sky, base or Path.cwd())
     _add_camera(scene, source.camera)
+    use_reference_settings(scene, samples, seed, max_bounces, threads)
+    return scene
+
+
+def use_reference_settings(scene: bpy.types.Scene, samples: int, seed: int, max_bounces: int, threads: int) -> None:
+    """Cycles on the CPU as our tracer renders: no denoising, adaptive sampling or
+    clamping, a box pixel filter of width 1, 32-bit RGBA EXR output."""
     scene.render.engine = "CYCLES"
     cycles = scene.cycles
     cycles.device = "CPU"
@@ -213,7 +220,6 @@ def build(scene_file: dict, samples: int, seed: int, max_bounces: int, threads: 
     scene.render.image_settings.file_format = "OPEN_EXR"
     scene.render.image_settings.color_depth = "32"
     scene.render.image_settings.color_mode = "RGBA"
-    return scene
 
 
 def use_artist_settings(scene: bpy.types.Scene, denoise: bool, adaptive: bool) -> None:

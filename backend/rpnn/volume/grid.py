@@ -102,8 +102,8 @@ def check_optical_thickness(values: torch.Tensor, extinction: float, index_to_wo
     """Refuse a volume whose densest voxel is optically thicker than MAX_VOXEL_OPTICAL_THICKNESS."""
     if not math.isfinite(extinction) or extinction < 0.0:
         raise RpnnError(f"volume '{name}': the density scale is {extinction:g}", "use a finite density >= 0")
-    voxel = float(np.linalg.norm(np.asarray(index_to_world, dtype=np.float64)[:3, :3], axis=0).max())
     peak = float(values.max())
+    voxel = voxel_size(index_to_world)
     thickness = peak * extinction * voxel
     if thickness > MAX_VOXEL_OPTICAL_THICKNESS:
         raise RpnnError(f"volume '{name}': its densest voxel has an optical thickness of {thickness:.3g} (grid value "
@@ -111,6 +111,11 @@ def check_optical_thickness(values: torch.Tensor, extinction: float, index_to_wo
                         f"(about 1-100 per voxel); the renderer accepts up to {MAX_VOXEL_OPTICAL_THICKNESS:g}",
                         f"lower the volume's density, or scale its grid values by "
                         f"{0.1 * MAX_VOXEL_OPTICAL_THICKNESS / thickness:.2g} or less")
+
+
+def voxel_size(index_to_world: np.ndarray) -> float:
+    """A voxel's longest edge in world units."""
+    return float(np.linalg.norm(np.asarray(index_to_world, dtype=np.float64)[:3, :3], axis=0).max())
 
 
 @njit(cache=True, parallel=True)
@@ -175,3 +180,19 @@ def trilinear(values: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
     out = torch.nn.functional.grid_sample(values[None, None], flat, mode="bilinear", padding_mode="zeros",
                                           align_corners=True)
     return out.reshape(q.shape[:-1])
+
+
+def refine_trilinear(values: np.ndarray) -> np.ndarray:
+    """The same trilinear field on a grid of half the voxel size: new voxel j sits at old
+    array coordinate j / 2 and holds the field's value there (multilinear interpolation
+    reproduces a multilinear field exactly), shape 2 n - 1 per axis."""
+    for axis in range(3):
+        n = values.shape[axis]
+        out = np.zeros(values.shape[:axis] + (2 * n - 1,) + values.shape[axis + 1:], np.float32)
+        index = [slice(None)] * 3
+        index[axis] = slice(0, None, 2)
+        out[tuple(index)] = values
+        index[axis] = slice(1, None, 2)
+        out[tuple(index)] = 0.5 * (np.take(values, range(n - 1), axis) + np.take(values, range(1, n), axis))
+        values = out
+    return values

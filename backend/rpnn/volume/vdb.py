@@ -151,15 +151,19 @@ def _affine_matrix(transform, path: Path, grid_name: str) -> np.ndarray:
     return matrix
 
 
-def write_float_grid(path: Path, grid_name: str, values: np.ndarray,
-                     voxel_size: float = 1.0, index_min=(0, 0, 0)) -> None:
-    """Write a dense block as a float grid (voxels equal to zero stay inactive)."""
+def write_float_grid(path: Path, grid_name: str, values: np.ndarray, voxel_size: float = 1.0,
+                     index_min=(0, 0, 0), index_to_file: np.ndarray | None = None) -> None:
+    """Write a dense block as a float grid (voxels equal to zero stay inactive), with a
+    uniform voxel size at the origin or, where given, the affine `index_to_file`."""
     vdb = openvdb_module()
     grid = vdb.FloatGrid()
     grid.copyFromArray(np.ascontiguousarray(values, dtype=np.float32), ijk=tuple(int(c) for c in index_min),
                        tolerance=0.0)
     grid.name = grid_name
-    grid.transform = vdb.createLinearTransform(voxelSize=voxel_size)
+    if index_to_file is None:
+        grid.transform = vdb.createLinearTransform(voxelSize=voxel_size)
+    else:  # OpenVDB multiplies row vectors: the transpose, translation in the last row
+        grid.transform = vdb.createLinearTransform(np.asarray(index_to_file, dtype=np.float64).T.tolist())
     grid.gridClass = vdb.GridClass.FOG_VOLUME
     with atomic_path(Path(path)) as tmp:
         vdb.write(os.fspath(tmp), grids=[grid])
