@@ -32,7 +32,7 @@ from ..process import set_threads
 from ..compare import hdr_flip, relmse
 from ..cycles.fine_grid import CYCLES_VOXEL_THICKNESS, refined_for_cycles
 from ..cycles.runner import render_with_cycles
-from ..denoise import albedo_guide, denoise_rgba, scene_albedo
+from ..denoise import denoise_for_scene
 from ..errors import RpnnError
 from ..image_io import read_exr, to_srgb8, write_exr, write_png
 from ..neural.model_io import load_model
@@ -77,7 +77,7 @@ def _ladder(text: str, option: str) -> list[int]:
 def denoised(rgba: np.ndarray, scene_file: SceneFile) -> tuple[np.ndarray, float]:
     """A ladder image denoised as `rpnn render --denoise oidn` does, and the seconds it took."""
     started = time.perf_counter()
-    image = denoise_rgba(rgba, albedo_guide(rgba, scene_albedo(scene_file)))
+    image = denoise_for_scene(rgba, scene_file)
     return image, time.perf_counter() - started
 
 
