@@ -23,7 +23,8 @@ class RPNNSceneSettings(bpy.types.PropertyGroup):
                                        description="Scattering events per path (Cycles: Volume Bounces)")
     explicit_bounces_auto: bpy.props.BoolProperty(
         name="Auto", default=True,
-        description="RPNN: choose the explicit bounces from the samples (1 from 128 samples on, else 0)")
+        description="RPNN: choose the explicit bounces from the model and the samples (the general model: 1; "
+                    "the albedo-0.99 models: 1 from 128 samples on, else 0)")
     explicit_bounces: bpy.props.IntProperty(
         name="Explicit Bounces", default=0, min=0, soft_max=2,
         description="RPNN: scatterings path-traced before the network takes over. 0: smoothest at low sample "

@@ -365,7 +365,8 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
     trained_albedo = model.domain.get("albedo", [0.0, 1.0])
     size_mfp = cloud_size_mfp(scene)
     coverage = counts.coverage()
-    bounces = 0 if explicit_bounces == "auto" else int(explicit_bounces)
+    conditioned = model.network.config.conditioned
+    bounces = explicit_bounces_for(1, conditioned) if explicit_bounces == "auto" else int(explicit_bounces)
     facts: dict = {}
     for attempt in range(2):  # `auto` explicit bounces depend on the samples, which depend on the estimator's noise
         bias, floor, basis = known_error(path, bounces, scene_file, trained_albedo, size_mfp)
@@ -387,9 +388,9 @@ def _rpnn_candidate(scene_file: SceneFile, scene: RenderScene, pilot: RenderScen
         noise = noise_per_sample(images)
         samples = max(1, math.ceil(noise / (target - floor)))
         # The second pass keeps its bounces: noise, floor and samples were measured with them.
-        if explicit_bounces != "auto" or attempt == 1 or explicit_bounces_for(samples) == bounces:
+        if explicit_bounces != "auto" or attempt == 1 or explicit_bounces_for(samples, conditioned) == bounces:
             break
-        bounces = explicit_bounces_for(samples)
+        bounces = explicit_bounces_for(samples, conditioned)
     plan = plan_direct_samples(pilot, PILOT_SEED, direct_samples, bounces > 0)
     weights = sum(p.numel() for p in model.network.parameters())
     evaluations = len(set(float(a) for a in scene.media[0].albedo)) if model.network.config.conditioned else 1

@@ -129,7 +129,8 @@ def _parser() -> argparse.ArgumentParser:
     render.add_argument("--explicit-bounces", type=_bounces, default="auto",
                         help="RPNN: scatterings path-traced before the network takes over (0: the paper's estimator, "
                              "smoothest at low sample counts; 1: the network queried one bounce later, less biased, "
-                             "noisier; auto, the default: 1 from 128 samples per pixel on, else 0; see docs/rpnn.md)")
+                             "noisier; auto, the default: 1 with a conditioned model such as the general one, else 1 from "
+                             "128 samples per pixel on and 0 below; see docs/rpnn.md)")
     render.add_argument("--samples", type=_positive_int, help="override samples per pixel")
     render.add_argument("--seed", type=_seed, help="override the random seed (0 to 2^63 - 1)")
     render.add_argument("--max-bounces", type=_non_negative_int,

@@ -84,7 +84,8 @@ def render_command(args: argparse.Namespace) -> None:
 
             model, model_path, warnings = load_for_scene(args.model, scene_file, scene)
             check_outputs(outputs, _model_files(model_path))
-            bounces = explicit_bounces_for(samples) if requested_bounces == "auto" else requested_bounces
+            bounces = (explicit_bounces_for(samples, model.network.config.conditioned) if requested_bounces == "auto"
+                       else requested_bounces)
             print(f"rpnn: model {model_path.name} ({model.descriptor.levels} levels, "
                   f"width {model.network.config.width}), {bounces} explicit bounce{'s' * (bounces != 1)}"
                   f"{' (auto)' if args.explicit_bounces == 'auto' else ''}", file=sys.stderr, flush=True)

@@ -1,10 +1,13 @@
 """The shipped general model (albedo and g as inputs): chosen for white clouds, brighter
 at higher albedo, and a dense white validation cloud within 5% of path tracing."""
 
+import json
+
 import pytest
 import torch
 
 from rpnn.bench.generalization import case_scene
+from rpnn.cli import main
 from rpnn.neural.catalogue import MODELS, load_for_scene, select_model
 from rpnn.neural.datagen import DatagenConfig, generate_shard
 from rpnn.neural.descriptor import Descriptor
@@ -47,8 +50,8 @@ def _rpnn_over_path_traced(tmp_path, g: float) -> float:
     scene = build_render_scene(scene_file)
     model, path, _ = load_for_scene(None, scene_file, scene)
     assert path == GENERAL
-    samples = 128  # the renderer's default from here on is one explicit bounce, as final renders use
-    predicted = render_rpnn(scene, model, samples, 1, explicit_bounces=explicit_bounces_for(samples)).rgba
+    samples = 128
+    predicted = render_rpnn(scene, model, samples, 1, explicit_bounces=explicit_bounces_for(samples, True)).rgba
     return float(predicted[..., :3].mean() / render_path_traced(scene, 256, 2, 16384).rgba[..., :3].mean())
 
 
@@ -63,3 +66,25 @@ def test_the_general_model_names_its_measured_weakness(tmp_path):
     scene_file = parse_scene(data)
     _, _, warnings = load_for_scene(None, scene_file, build_render_scene(scene_file))
     assert any("measured weakness" in w and "too dark" in w for w in warnings)
+
+
+def test_at_few_samples_the_general_model_takes_an_explicit_bounce_and_is_brighter_for_it(tmp_path, capsys):
+    """The network at the first collision is the darker estimator on a held-out white
+    cloud (0.92 against 0.97 of the path tracer at 128², 4 spp): `auto` gives the general
+    model one explicit bounce at every sample count, the albedo-0.99 models none below 128."""
+    data = case_scene(0, tmp_path, 24, 1.0, {"type": "henyey_greenstein", "g": 0.857}, 300.0)
+    scene_file = parse_scene(data)
+    scene = build_render_scene(scene_file)
+    model, _, _ = load_for_scene(None, scene_file, scene)
+    reference = render_path_traced(scene, 512, 2, 16384).rgba[..., :3].mean()
+    ratio = {b: float(render_rpnn(scene, model, 16, 1, explicit_bounces=b).rgba[..., :3].mean() / reference)
+             for b in (0, 1)}
+    assert abs(ratio[1] - 1.0) < abs(ratio[0] - 1.0) - 0.02
+    assert explicit_bounces_for(4, conditioned=True) == 1 and explicit_bounces_for(4, conditioned=False) == 0
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(data))
+    assert main(["render", str(path), "-o", str(tmp_path / "x.exr"), "--method", "rpnn", "--samples", "2",
+                 "--progress", "none", "--threads", "1"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out.strip().splitlines()[-1])["explicit_bounces"] == 1
+    assert "1 explicit bounce (auto)" in captured.err

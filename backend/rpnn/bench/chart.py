@@ -2,7 +2,7 @@
 
 Per scene (default: samples/bench/*.json, rpnn.bench.scenes): a cached converged
 reference, then ladders of our path tracer, Cycles and the RPNN with every model (the
-paper's estimator), the denoised rungs: Cycles + OpenImageDenoise (adaptive
+renderer's `auto` explicit bounces per rung), the denoised rungs: Cycles + OpenImageDenoise (adaptive
 sampling off and on), our path tracer + OIDN and the default RPNN + OIDN
 (docs/denoise.md), and Auto (rpnn.auto; requests along the path tracer's ladder, its
 pilot timed with it). Per metric the default model's converged error, the speed-ups at
@@ -40,6 +40,7 @@ from ..render import render_path_traced
 from ..neural.catalogue import MODELS, select_model
 from ..neural.domain import check_domain, cloud_size_mfp
 from ..neural.renderer import render_rpnn
+from ..neural.plan import explicit_bounces_for
 from ..scene.build import RenderScene, build_render_scene
 from ..scene.format import SceneFile, load_scene_file
 from ..volume.vdb import read_float_grid
@@ -309,9 +310,10 @@ def bench_chart(args: argparse.Namespace) -> None:
             for label, stem, fallback_paths in series:
                 model = models[stem]
                 check_domain(model, scene_file, scene)
-                render_rpnn(scene, model, 1, 0, fallback_paths=fallback_paths)  # warm up
+                render_rpnn(scene, model, 1, 0, fallback_paths=fallback_paths, explicit_bounces=1)  # warm up
                 for spp in rpnn_ladder:
-                    result = render_rpnn(scene, model, spp, LADDER_SEED, fallback_paths=fallback_paths)
+                    result = render_rpnn(scene, model, spp, LADDER_SEED, fallback_paths=fallback_paths,
+                                         explicit_bounces=explicit_bounces_for(spp, model.network.config.conditioned))
                     record(label, "rpnn", spp, result.seconds, result.rgba, model=stem,
                            fallback_fraction=result.fallback_fraction)
                     if stem == default and fallback_paths:

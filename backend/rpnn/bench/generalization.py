@@ -116,7 +116,7 @@ def rpnn_row(args: argparse.Namespace, scene_file: SceneFile, scene: RenderScene
         model, path, warnings = load_for_scene(args.model, scene_file, scene)
     except RpnnError as exc:
         return {"refused": str(exc).strip().splitlines()[0]}
-    bounces = explicit_bounces_for(args.samples)
+    bounces = explicit_bounces_for(args.samples, model.network.config.conditioned)
     image = render_rpnn(scene, model, args.samples, 1, explicit_bounces=bounces)
     write_png(args.out / f"{name}_rpnn.png", to_srgb8(image.rgba[..., :3]))
     pixels = np.ones(reference.shape[:2], dtype=bool) if mask is None else mask

@@ -14,8 +14,11 @@ from .kernels import camera_collisions
 # Single-scattering samples per network sample: each costs a few percent of a network
 # query, and the direct sun is the RPNN's main remaining noise (docs/rpnn.md, "Renderer").
 DIRECT_SAMPLES = 8
-# `auto` explicit bounces: 1 from this many samples per pixel on, 0 below, where the
-# bounce's extra noise dominates (docs/rpnn.md, "Explicit bounces").
+# `auto` explicit bounces for the albedo-0.99 models: 1 from this many samples per pixel
+# on, 0 below, where the bounce's extra noise dominated on their validation clouds
+# (docs/rpnn.md, "Explicit bounces"). Conditioned models take 1 at every count: on
+# held-out white clouds the network at the first collision is 3-7% too dark
+# (docs/rpnn.md, "Explicit bounces at low sample counts").
 AUTO_BOUNCE_SAMPLES = 128
 # The pilot pass: pixels where any of its camera rays misses the cloud (halo, edges) get
 # a forced first scattering; its sample indices start at PILOT_FIRST_SAMPLE, which no
@@ -25,9 +28,10 @@ THIN_PILOT_SAMPLES = 16
 PILOT_FIRST_SAMPLE = 1 << 40
 
 
-def explicit_bounces_for(samples: int) -> int:
-    """The explicit bounces `auto` chooses for a render of `samples` samples per pixel."""
-    return 1 if samples >= AUTO_BOUNCE_SAMPLES else 0
+def explicit_bounces_for(samples: int, conditioned: bool) -> int:
+    """The explicit bounces `auto` chooses for a render of `samples` samples per pixel
+    with a conditioned model (albedo and g as inputs) or not."""
+    return 1 if conditioned or samples >= AUTO_BOUNCE_SAMPLES else 0
 
 
 def pilot_collisions(scene: RenderScene, seed: int, pilot_samples: int = THIN_PILOT_SAMPLES) -> np.ndarray:
