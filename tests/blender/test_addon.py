@@ -228,7 +228,7 @@ def test_rpnn_method_renders_through_the_operator(tmp_path):
         image = group.nodes["Image"].image if group else None
         facts = dict(image=image and image.name, type=image and image.type, size=image and list(image.size),
                      channels=image and image.channels)
-        scene.rpnn.explicit_bounces = 1  # ignored while Auto is on (2 samples: auto is 0)
+        scene.rpnn.explicit_bounces = 0  # ignored while Auto is on (this cloud's model is the general one: auto is 1)
         auto = attempt(method="RPNN", samples=2, filepath={str(auto_out)!r})
         scene.rpnn.explicit_bounces_auto = False
         bounce = attempt(method="RPNN", samples=2, filepath={str(bounce_out)!r})
