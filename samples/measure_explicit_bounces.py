@@ -1,7 +1,8 @@
 """The RPNN's error with 0 and 1 explicit bounces at low sample counts, raw and denoised,
-on held-out white clouds (the generalization bench's cases), against converged references.
+on held-out clouds (the generalization bench's cases, white by default), against
+converged references.
 
-    python samples/measure_explicit_bounces.py --out OUT [--resolution 128] [--samples 1,4,16]
+    python samples/measure_explicit_bounces.py --out OUT [--resolution 128] [--samples 1,4,16] [--albedo 1.0]
 
 Prints per case, bounces and samples: seconds, relMSE / mean HDR-FLIP / mean ratio, raw
 and denoised (docs/rpnn.md, "Explicit bounces at low sample counts"). References are
@@ -45,6 +46,7 @@ def main() -> None:
     parser.add_argument("--resolution", type=int, default=128)
     parser.add_argument("--samples", default="1,4,16")
     parser.add_argument("--reference-samples", type=int, default=1024)
+    parser.add_argument("--albedo", type=float, default=1.0, help="the clouds' single-scattering albedo")
     parser.add_argument("--cases", type=name_list(CASES, "case"), default=list(CASES),
                         help="comma-separated, from: " + ",".join(CASES))
     parser.add_argument("--threads", type=int, default=2)
@@ -53,10 +55,11 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     for name in args.cases:
         index, size = CASES[name]
-        data = case_scene(index, args.out, args.resolution, 1.0, {"type": HG, "g": 0.857}, size)
+        data = case_scene(index, args.out, args.resolution, args.albedo, {"type": HG, "g": 0.857}, size)
         scene_file = parse_scene(data)
         scene = build_render_scene(scene_file)
-        reference_path = args.out / f"reference_{index}_{size:g}_{args.resolution}_{args.reference_samples}.exr"
+        reference_path = args.out / (f"reference_{index}_{size:g}_a{args.albedo:g}_{args.resolution}_"
+                                     f"{args.reference_samples}.exr")
         if not reference_path.exists():
             write_exr(reference_path, render_path_traced(scene, args.reference_samples, 1000, MAX_BOUNCES).rgba)
         reference = read_exr(reference_path)

@@ -139,8 +139,8 @@ def test_the_denoise_measurement_scores_every_guide_against_the_reference(tmp_pa
         assert main(["render", str(scene), "-o", str(tmp_path / f"{name}.exr"), "--method", "path_trace",
                      "--samples", str(samples), "--seed", str(samples), "--progress", "none", "--threads", "2"]) == 0
     script = Path(__file__).parents[2] / "samples" / "measure_denoise.py"
-    proc = subprocess.run([sys.executable, str(script), str(scene), str(tmp_path / "ref.exr"), str(tmp_path / "noisy.exr")],
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, str(script), str(scene), str(tmp_path / "ref.exr"),
+                           str(tmp_path / "noisy.exr")], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     rows = {line[16:63].strip(): [float(v) for v in line[63:].split(" / ")] for line in proc.stdout.splitlines()}
     assert len(rows) == 6 and "prefiltered albedo + normal, clean (shipped)" in rows
