@@ -96,12 +96,12 @@ def atomic_outputs(paths: list[Path]) -> Iterator[list[Path]]:
                 raise RpnnError(f"output folder '{path.parent}' does not exist",
                                 "create it or choose another output path")
             tmp = _temporary(path)
+            temps.append(tmp)  # before it exists: a cancel (SIGTERM) right after touch() still removes it
             try:
                 tmp.touch()
             except OSError as exc:
                 raise RpnnError(f"cannot write to the output folder '{path.parent}' ({exc.strerror})",
                                 "choose a writable output path") from None
-            temps.append(tmp)
         yield temps
         for tmp, path in zip(temps, paths):
             try:

@@ -127,3 +127,23 @@ def test_sigkill_at_random_times_leaves_the_old_or_the_new_output(tmp_path, scen
             content = path.read_bytes()
             assert content == good or (path == out and np.isfinite(read_exr(out)).all()) or \
                 content.startswith(b"\x89PNG") and content.endswith(b"IEND\xaeB`\x82")
+
+
+def test_a_cancel_just_after_the_temporary_is_created_leaves_no_temporary(tmp_path, monkeypatch):
+    """SIGTERM (KeyboardInterrupt) can land right after a temporary is created and before
+    it is recorded for cleanup: the add-on's cancel test once found one left behind."""
+    from pathlib import Path
+
+    from rpnn.atomic import atomic_outputs
+
+    touch = Path.touch
+
+    def touch_then_cancel(self, *args, **kwargs):
+        touch(self, *args, **kwargs)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Path, "touch", touch_then_cancel)
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_outputs([tmp_path / "out.exr"]):
+            pass
+    assert list(tmp_path.iterdir()) == []
