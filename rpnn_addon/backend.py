@@ -14,6 +14,7 @@ import shutil
 import subprocess
 import threading
 from dataclasses import dataclass
+from pathlib import Path
 
 
 class BackendError(Exception):
@@ -103,6 +104,17 @@ class BackendProcess:
             except subprocess.TimeoutExpired:
                 self._proc.kill()
                 self._proc.wait()
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    def remove_temporaries(self, outputs: list[Path]) -> None:
+        """After a cancel, what the ended process may have left beside `outputs`: the
+        backend's temporaries `.{name}.{pid}.tmp` (rpnn.atomic), which it removes itself
+        on SIGTERM but not when killed after ignoring it (cancel()'s 10 s)."""
+        for output in outputs:
+            Path(output).with_name(f".{Path(output).name}.{self._proc.pid}.tmp").unlink(missing_ok=True)
 
     @property
     def stdout(self) -> list[str]:

@@ -134,6 +134,7 @@ def run_backend(job: BackendJob, progress: Callable[[Progress], None]) -> None:
             time.sleep(0.05)
     except BaseException:
         process.cancel()
+        process.remove_temporaries([job.output])
         raise
     if process.wait() != 0:
         raise BackendError(process.error_message())
@@ -168,12 +169,14 @@ def run_frame(job: BackendJob, cancelled: Callable[[], bool], progress: Callable
                 raise BackendError(server.error_message())
             if cancelled():
                 server.cancel()
+                server.remove_temporaries([job.output])
                 _server = None
                 return False
             progress(server.progress)
             time.sleep(0.05)
     except BaseException:  # a server left mid-job would answer the next frame with this one's reply
         server.cancel()
+        server.remove_temporaries([job.output])
         _server = None
         raise
     if "error" in reply:

@@ -83,7 +83,8 @@ class RPNN_OT_render(_BackendRender, bpy.types.Operator):
         if bpy.app.background:
             return self.execute(context)
         try:
-            self._process = BackendProcess(self.prepare(context).command)
+            self._job = self.prepare(context)
+            self._process = BackendProcess(self._job.command)
         except (BackendError, ExportError) as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
@@ -106,6 +107,7 @@ class RPNN_OT_render(_BackendRender, bpy.types.Operator):
         process = self._process
         if event.type == "ESC":
             process.cancel()
+            process.remove_temporaries([self._job.output])
             self._end(context)
             self.report({"WARNING"}, "RPNN: render cancelled")
             return {"CANCELLED"}

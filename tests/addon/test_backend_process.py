@@ -73,3 +73,23 @@ for line in sys.stdin:
     assert server.reply() is None and server.poll() is None
     server.cancel()
     assert server.poll() is not None
+
+
+def test_a_cancel_removes_what_a_killed_backend_left_beside_its_output(tmp_path):
+    # A backend that ignores SIGTERM is killed after 10 s, so rpnn.atomic's cleanup never runs.
+    output = tmp_path / "out.exr"
+    process = BackendProcess(_script(tmp_path, """
+import os, signal, sys, time
+from pathlib import Path
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+Path(sys.argv[1]).with_name(f".out.exr.{os.getpid()}.tmp").touch()
+print("ready", flush=True)
+time.sleep(60)
+""") + [str(output)])
+    while not process.stdout:
+        time.sleep(0.05)
+    other = tmp_path / ".out.exr.1.tmp"  # another process's temporary is not ours to remove
+    other.touch()
+    process.cancel()
+    process.remove_temporaries([output])
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".tmp") == [other.name]
