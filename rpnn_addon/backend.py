@@ -13,6 +13,7 @@ import shlex
 import shutil
 import subprocess
 import threading
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -96,7 +97,10 @@ class BackendProcess:
             thread.join(timeout=5)
         return code
 
-    def cancel(self) -> None:
+    def cancel(self, outputs: Iterable[Path] = ()) -> None:
+        """End the process (SIGTERM, SIGKILL after 10 s) and remove what it may have left
+        beside `outputs`: the backend's temporaries `.{name}.{pid}.tmp` (rpnn.atomic), which
+        it removes itself on SIGTERM but not when killed."""
         if self._proc.poll() is None:
             self._proc.terminate()
             try:
@@ -104,15 +108,6 @@ class BackendProcess:
             except subprocess.TimeoutExpired:
                 self._proc.kill()
                 self._proc.wait()
-
-    @property
-    def pid(self) -> int:
-        return self._proc.pid
-
-    def remove_temporaries(self, outputs: list[Path]) -> None:
-        """After a cancel, what the ended process may have left beside `outputs`: the
-        backend's temporaries `.{name}.{pid}.tmp` (rpnn.atomic), which it removes itself
-        on SIGTERM but not when killed after ignoring it (cancel()'s 10 s)."""
         for output in outputs:
             Path(output).with_name(f".{Path(output).name}.{self._proc.pid}.tmp").unlink(missing_ok=True)
 

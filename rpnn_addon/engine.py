@@ -133,8 +133,7 @@ def run_backend(job: BackendJob, progress: Callable[[Progress], None]) -> None:
             progress(process.progress)
             time.sleep(0.05)
     except BaseException:
-        process.cancel()
-        process.remove_temporaries([job.output])
+        process.cancel([job.output])
         raise
     if process.wait() != 0:
         raise BackendError(process.error_message())
@@ -168,15 +167,13 @@ def run_frame(job: BackendJob, cancelled: Callable[[], bool], progress: Callable
                 _server = None
                 raise BackendError(server.error_message())
             if cancelled():
-                server.cancel()
-                server.remove_temporaries([job.output])
+                server.cancel([job.output])
                 _server = None
                 return False
             progress(server.progress)
             time.sleep(0.05)
     except BaseException:  # a server left mid-job would answer the next frame with this one's reply
-        server.cancel()
-        server.remove_temporaries([job.output])
+        server.cancel([job.output])
         _server = None
         raise
     if "error" in reply:

@@ -106,8 +106,7 @@ class RPNN_OT_render(_BackendRender, bpy.types.Operator):
     def modal(self, context, event):
         process = self._process
         if event.type == "ESC":
-            process.cancel()
-            process.remove_temporaries([self._job.output])
+            process.cancel([self._job.output])
             self._end(context)
             self.report({"WARNING"}, "RPNN: render cancelled")
             return {"CANCELLED"}

@@ -90,6 +90,5 @@ time.sleep(60)
         time.sleep(0.05)
     other = tmp_path / ".out.exr.1.tmp"  # another process's temporary is not ours to remove
     other.touch()
-    process.cancel()
-    process.remove_temporaries([output])
+    process.cancel([output])
     assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".tmp") == [other.name]

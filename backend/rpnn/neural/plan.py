@@ -17,7 +17,7 @@ DIRECT_SAMPLES = 8
 # `auto` explicit bounces for the albedo-0.99 models: 1 from this many samples per pixel
 # on, 0 below, where the bounce's extra noise dominated on their validation clouds
 # (docs/rpnn.md, "Explicit bounces"). Conditioned models take 1 at every count: on
-# held-out white clouds the network at the first collision is 3-7% too dark
+# held-out white clouds the network at the first collision is 4-8% too dark
 # (docs/rpnn.md, "Explicit bounces at low sample counts").
 AUTO_BOUNCE_SAMPLES = 128
 # The pilot pass: pixels where any of its camera rays misses the cloud (halo, edges) get
